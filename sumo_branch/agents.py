@@ -1,0 +1,164 @@
+"""What the simulated world decides: the human driver and the uncertain traffic light.
+
+Pure state machines (no SUMO): the co-simulation feeds them the vehicles' states each
+step and applies what they return. Each episode draws one uniform number ``u_decision``
+from its seeded generator at the start; the decision at ``s_br`` is a deterministic
+function of it (and, at the intersection, of the AV's actual state then), so the same
+seed gives the same episode bit for bit, and every planner faces the same draw (common
+random numbers across planners in a study).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .models.decision import p_cross
+from .models.humans import HumanPolicy, PolicyKind, policy_acceleration
+from .scenario import CrossingDecision, DriverTypeDecision, Scenario, TrafficLightDecision
+
+
+def pick_by_probability(names: list[str], probabilities: list[float], u: float) -> str:
+    """Inverse-CDF choice: the name whose cumulative probability interval holds ``u``."""
+    cumulative = 0.0
+    for name, probability in zip(names, probabilities, strict=True):
+        cumulative += probability
+        if u < cumulative:
+            return name
+    return names[-1]
+
+
+@dataclass
+class BranchEvent:
+    """The HV's (or the light's) decision at the branching point.
+
+    Attributes:
+        t_s: time of the decision [s].
+        policy: name of the branch taken (``fast``, ``cross``, ``red`` ...).
+        p_cross: the crossing probability evaluated at that moment (intersection only).
+    """
+
+    t_s: float
+    policy: str
+    p_cross: float | None = None
+
+
+class HumanAgent:
+    """The deciding human driver of the HV.
+
+    Before ``s_br`` it follows ``pi_before`` (velocity tracking, blind to the AV). At
+    ``s_br`` it switches policy: merge — the driver type drawn from the scenario's
+    probabilities; intersection — cross with probability ``P_cross`` evaluated on the
+    AV's actual state at that step, else stop (and go on once the AV has left the
+    conflict zone). After the switch a ``follow`` policy reacts to the AV whenever the
+    AV is ahead.
+    """
+
+    def __init__(self, scenario: Scenario, u_decision: float) -> None:
+        human = scenario.settings.human
+        if human is None or scenario.human_conflict is None:
+            raise ValueError(f"scenario {scenario.name} has no human vehicle")
+        self.scenario = scenario
+        self.u_decision = u_decision
+        self.params = human.driver.params()
+        self.xi_br_m = human.s_br_m - scenario.human_conflict.s_conflict_m
+        self.policy: HumanPolicy = scenario.human_policy_before  # type: ignore[assignment]
+        self.event: BranchEvent | None = None
+        self._resumed = False
+
+    def _decide(self, t_s: float, xi_h: float, v_h: float, xi_a: float, v_a: float) -> None:
+        decision = self.scenario.settings.decision
+        policies = {p.name: p for p in self.scenario.human_policies}
+        if isinstance(decision, DriverTypeDecision):
+            name = pick_by_probability(
+                [t.name for t in decision.types],
+                [t.probability for t in decision.types],
+                self.u_decision,
+            )
+            self.event = BranchEvent(t_s, name)
+        elif isinstance(decision, CrossingDecision):
+            probability = self.crossing_probability(xi_h, v_h, xi_a, v_a)
+            name = "cross" if self.u_decision < probability else "stop"
+            self.event = BranchEvent(t_s, name, probability)
+        else:
+            raise ValueError(f"decision kind {decision.kind} has no human driver")
+        self.policy = policies[self.event.policy]
+
+    def crossing_probability(self, xi_h: float, v_h: float, xi_a: float, v_a: float) -> float:
+        """``P_cross`` on the given states; 1 once the AV has left the conflict zone."""
+        decision = self.scenario.settings.decision
+        assert isinstance(decision, CrossingDecision)
+        ego_zone = self.scenario.ego_conflict.zone_length_m
+        ego_length = self.scenario.settings.ego.length_m
+        if xi_a - ego_length > ego_zone:
+            return 1.0
+        zone = self.scenario.human_conflict.zone_length_m  # type: ignore[union-attr]
+        length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
+        return float(p_cross(-xi_a, v_a, -xi_h, zone + length - xi_h, v_h, decision.params()))
+
+    def acceleration(
+        self, t_s: float, xi_h: float, v_h: float, xi_a: float | None, v_a: float, dt_s: float
+    ) -> float:
+        """The HV's acceleration for the next step [m/s^2].
+
+        Args:
+            t_s: time [s].
+            xi_h: HV position relative to its conflict point [m].
+            v_h: HV speed [m/s].
+            xi_a: AV position relative to its conflict point [m] (``None``: AV gone).
+            v_a: AV speed [m/s].
+            dt_s: step length [s].
+        """
+        av_xi = float("inf") if xi_a is None else xi_a
+        if self.event is None and xi_h >= self.xi_br_m:
+            self._decide(t_s, xi_h, v_h, av_xi, v_a)
+        if self.policy.kind is PolicyKind.STOP and not self._resumed and self._av_cleared(av_xi):
+            decision = self.scenario.settings.decision
+            assert isinstance(decision, CrossingDecision)
+            self.policy = HumanPolicy("go", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps)
+            self._resumed = True
+        av_ahead = xi_a is not None and av_xi > xi_h
+        return float(
+            policy_acceleration(
+                self.policy, self.params, xi_h, v_h, av_xi, v_a, dt_s, av_ahead=av_ahead
+            )
+        )
+
+    def _av_cleared(self, xi_a: float) -> bool:
+        zone = self.scenario.ego_conflict.zone_length_m
+        return xi_a - self.scenario.settings.ego.length_m > zone
+
+
+class TrafficLightAgent:
+    """The uncertain traffic light.
+
+    Red with probability ``p_red`` (drawn at the start), revealed to the AV when its front
+    reaches ``s_br``; a red light turns green ``red_duration_s`` after the reveal.
+    """
+
+    def __init__(self, scenario: Scenario, u_decision: float) -> None:
+        decision = scenario.settings.decision
+        if not isinstance(decision, TrafficLightDecision):
+            raise ValueError(f"scenario {scenario.name} has no uncertain traffic light")
+        self.decision = decision
+        self.is_red = u_decision < decision.p_red
+        self.xi_br_m = decision.s_br_m - scenario.ego_conflict.s_conflict_m
+        self.event: BranchEvent | None = None
+
+    @property
+    def truth(self) -> str:
+        """``red`` or ``green``: what the AV will see at ``s_br``."""
+        return "red" if self.is_red else "green"
+
+    def update(self, t_s: float, xi_a: float | None) -> bool:
+        """Advance to time ``t_s``; returns whether the light is red now."""
+        if self.event is None and xi_a is not None and xi_a >= self.xi_br_m:
+            self.event = BranchEvent(t_s, self.truth)
+        return self.red_at(t_s)
+
+    def red_at(self, t_s: float) -> bool:
+        """Whether the light is red at ``t_s`` [s]."""
+        if not self.is_red:
+            return False
+        if self.event is None:
+            return True
+        return t_s < self.event.t_s + self.decision.red_duration_s

@@ -1,0 +1,1 @@
+"""Pure models: nothing here imports SUMO or the solver wrapper."""

@@ -1,0 +1,160 @@
+"""Human-driver policies (paper section "Human driving policies").
+
+Every policy is a pure function of floats or CasADi symbols, used by the SUMO simulator
+to drive the human vehicle (HV) *and* by the MPC to predict it. Positions are
+``xi = s - s_conflict`` [m], the path length relative to each vehicle's own conflict point,
+so the AV and the HV share one coordinate along the merged lane.
+
+Policies:
+
+- velocity tracking (eq. ``policy_velocity_tracking``): ``u = K_v (v_ref - v)``;
+- vehicle following (eq. ``policy_velocity_following``), when the AV is ahead: the paper
+  writes it as a case split on ``v < v_ref``; we use its continuous reading
+  ``u = min(K_v (v_ref - v), K_v (v_lead - v) + K_d (d - d_ref))`` — the HV tracks its
+  reference but never accelerates harder than the gap to the vehicle ahead allows. It is
+  identical to the paper whenever the gap term is the binding one and keeps the NLP free
+  of a discontinuity in ``v``;
+- stop: constant deceleration that brings the HV to rest at a stop position before the
+  conflict zone, ``u = -v^2 / (2 (xi_stop - xi))``.
+
+Every output is bounded to ``[-brake_limit, accel_max]``: the courtesy braking limit of
+the paper ("assumes a limit to the HV's braking capabilities") applies to the HV in the
+simulator and in the prediction alike. ``no_reverse`` keeps the speed non-negative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from .sym import Scalar, clip, fmax, fmin, if_else, is_symbolic
+from .vehicle import no_reverse
+
+
+class PolicyKind(str, Enum):
+    """How a human policy computes its acceleration."""
+
+    TRACK = "track"
+    """Velocity tracking; ignores the AV (the non-interactive model)."""
+    FOLLOW = "follow"
+    """Velocity tracking, vehicle following when the AV is ahead (interaction-aware)."""
+    STOP = "stop"
+    """Stop before the conflict zone."""
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Gains and limits shared by all policies of one human driver.
+
+    Attributes:
+        k_v: velocity gain ``K_v`` [1/s].
+        k_d: distance gain ``K_d`` [1/s^2].
+        d_ref_m: desired front-to-front distance to the vehicle ahead ``d_ref`` [m].
+        accel_max_mps2: largest acceleration the driver applies [m/s^2].
+        brake_limit_mps2: courtesy braking limit, the largest deceleration [m/s^2] (> 0).
+    """
+
+    k_v: float = 0.6
+    k_d: float = 0.2
+    d_ref_m: float = 12.0
+    accel_max_mps2: float = 2.5
+    brake_limit_mps2: float = 4.0
+
+
+@dataclass(frozen=True)
+class HumanPolicy:
+    """One human policy ``pi^j``: a kind and its reference.
+
+    Attributes:
+        name: branch name shown in plans and tables (``fast``, ``keep``, ``cross`` ...).
+        kind: how the acceleration is computed.
+        v_ref_mps: reference speed [m/s] (``track`` and ``follow``).
+        xi_stop_m: stop position relative to the conflict point [m] (``stop``; < 0).
+    """
+
+    name: str
+    kind: PolicyKind
+    v_ref_mps: float = 0.0
+    xi_stop_m: float = 0.0
+
+
+def velocity_tracking(v_mps: Scalar, v_ref_mps: Scalar, params: DriverParams) -> Scalar:
+    """Paper eq. ``policy_velocity_tracking``: ``K_v (v_ref - v)`` [m/s^2] (unbounded)."""
+    return params.k_v * (v_ref_mps - v_mps)
+
+
+def vehicle_following(
+    v_mps: Scalar,
+    v_ref_mps: Scalar,
+    gap_m: Scalar,
+    v_lead_mps: Scalar,
+    params: DriverParams,
+) -> Scalar:
+    """Paper eq. ``policy_velocity_following`` (continuous reading, see module doc).
+
+    Args:
+        v_mps: HV speed [m/s].
+        v_ref_mps: HV reference speed [m/s].
+        gap_m: front-to-front distance to the vehicle ahead ``d = s^A - s^H`` [m].
+        v_lead_mps: speed of the vehicle ahead [m/s].
+        params: driver gains.
+
+    Returns:
+        Acceleration [m/s^2] (unbounded).
+    """
+    free = velocity_tracking(v_mps, v_ref_mps, params)
+    interaction = params.k_v * (v_lead_mps - v_mps) + params.k_d * (gap_m - params.d_ref_m)
+    return fmin(free, interaction)
+
+
+def stopping(xi_m: Scalar, v_mps: Scalar, xi_stop_m: float, standstill_m: float = 0.5) -> Scalar:
+    """Constant deceleration to come to rest at ``xi_stop`` [m/s^2] (unbounded).
+
+    The distance left is floored at ``standstill_m`` [m] so the expression stays finite
+    (and smooth for the NLP) once the vehicle has stopped at the line.
+    """
+    remaining_m = fmax(xi_stop_m - xi_m, standstill_m)
+    return -(v_mps * v_mps) / (2.0 * remaining_m)
+
+
+def bounded(u_mps2: Scalar, v_mps: Scalar, params: DriverParams, dt_s: float) -> Scalar:
+    """Apply the driver's limits and keep the speed non-negative over a step of ``dt_s``."""
+    u = clip(u_mps2, -params.brake_limit_mps2, params.accel_max_mps2)
+    return no_reverse(v_mps, u, dt_s)
+
+
+def policy_acceleration(
+    policy: HumanPolicy,
+    params: DriverParams,
+    xi_h_m: Scalar,
+    v_h_mps: Scalar,
+    xi_a_m: Scalar,
+    v_a_mps: Scalar,
+    dt_s: float,
+    av_ahead: object = False,
+) -> Scalar:
+    """The HV's acceleration under ``policy`` [m/s^2], with the driver's limits applied.
+
+    Args:
+        policy: the active policy.
+        params: driver gains and limits.
+        xi_h_m: HV position relative to its conflict point [m].
+        v_h_mps: HV speed [m/s].
+        xi_a_m: AV position relative to its conflict point [m].
+        v_a_mps: AV speed [m/s].
+        dt_s: step length the acceleration is held for [s].
+        av_ahead: whether the AV is the vehicle ahead (``follow`` only): a bool in the
+            simulator, a bool or a CasADi condition (e.g. ``xi_a >= xi_h``) in the MPC.
+
+    Returns:
+        Bounded acceleration [m/s^2].
+    """
+    if policy.kind is PolicyKind.STOP:
+        raw = stopping(xi_h_m, v_h_mps, policy.xi_stop_m)
+    elif policy.kind is PolicyKind.FOLLOW and (is_symbolic(av_ahead) or av_ahead):
+        free = velocity_tracking(v_h_mps, policy.v_ref_mps, params)
+        following = vehicle_following(v_h_mps, policy.v_ref_mps, xi_a_m - xi_h_m, v_a_mps, params)
+        raw = if_else(av_ahead, following, free)
+    else:
+        raw = velocity_tracking(v_h_mps, policy.v_ref_mps, params)
+    return bounded(raw, v_h_mps, params, dt_s)

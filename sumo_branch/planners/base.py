@@ -1,0 +1,198 @@
+"""The planner interface: ``Observation -> Plan``, and the registry of planners by name."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """A vehicle's longitudinal state.
+
+    Attributes:
+        xi_m: position relative to its conflict point, ``s - s_conflict`` [m].
+        v_mps: speed [m/s].
+    """
+
+    xi_m: float
+    v_mps: float
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the AV knows at a planning cycle.
+
+    Attributes:
+        t_s: time [s].
+        ego: the AV's state.
+        ego_u_prev_mps2: the acceleration applied over the last period [m/s^2].
+        human: the HV's state (``None``: no HV, or it has left the network).
+        human_branched: the HV has passed ``s_br`` (visible from its position).
+        t_branch_s: when it passed ``s_br`` [s] (``None`` before).
+        branch: the realised branch once the AV can tell it: the HV's policy ``dt_obs``
+            after branching, the light's colour from the AV's ``s_br`` on.
+        light_red: the light's current state once revealed, ``None`` before.
+        oracle_branch: the true branch where the episode has fixed it in advance (merge
+            driver type, light colour) — only the Prescient planner may read it.
+    """
+
+    t_s: float
+    ego: VehicleState
+    ego_u_prev_mps2: float
+    human: VehicleState | None = None
+    human_branched: bool = False
+    t_branch_s: float | None = None
+    branch: str | None = None
+    light_red: bool | None = None
+    oracle_branch: str | None = None
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A predicted trajectory on the planner's time grid.
+
+    Attributes:
+        t_s: times [s] (absolute).
+        xi_m: positions relative to the conflict point [m].
+        v_mps: speeds [m/s].
+        u_mps2: accelerations [m/s^2] (one fewer than states, or equal when padded).
+    """
+
+    t_s: np.ndarray
+    xi_m: np.ndarray
+    v_mps: np.ndarray
+    u_mps2: np.ndarray
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """JSON-ready arrays ``t``, ``s`` (= ``xi``), ``v``, ``u``."""
+        return {
+            "t": [float(x) for x in self.t_s],
+            "s": [float(x) for x in self.xi_m],
+            "v": [float(x) for x in self.v_mps],
+            "u": [float(x) for x in self.u_mps2],
+        }
+
+
+@dataclass(frozen=True)
+class BranchPlan:
+    """One branch of a plan: an HV policy with the AV's plan for it.
+
+    Attributes:
+        policy: the HV policy (or light colour) of the branch.
+        probability: its probability in the objective.
+        order: ``ahead`` / ``behind`` (AV relative to the HV) or ``none``.
+        av: the AV's planned trajectory.
+        hv: the HV's predicted trajectory (``None`` without HV).
+    """
+
+    policy: str
+    probability: float
+    order: str
+    av: Trajectory
+    hv: Trajectory | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {
+            "policy": self.policy,
+            "probability": float(self.probability),
+            "order": self.order,
+            "av": self.av.to_dict(),
+            "hv": None if self.hv is None else self.hv.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The result of one planning cycle.
+
+    Attributes:
+        u0_mps2: the acceleration to apply now [m/s^2].
+        status: ``ok``, or why the planner fell back (``fallback: ...``).
+        solve_ms: time the cycle took [ms].
+        cost: the plan's objective value (``nan`` when not an optimiser).
+        branches: every branch's predicted AV and HV trajectories.
+        fallback: the input came from the safe fallback, not from the planner.
+        info: planner-specific extras (iterations, order combinations tried, ...).
+    """
+
+    u0_mps2: float
+    status: str = "ok"
+    solve_ms: float = 0.0
+    cost: float = float("nan")
+    branches: tuple[BranchPlan, ...] = ()
+    fallback: bool = False
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {
+            "u0": float(self.u0_mps2),
+            "status": self.status,
+            "solve_ms": float(self.solve_ms),
+            "cost": None if not np.isfinite(self.cost) else float(self.cost),
+            "fallback": self.fallback,
+            "branches": [b.to_dict() for b in self.branches],
+            "info": self.info,
+        }
+
+
+class Planner(Protocol):
+    """Anything that turns an observation into a plan."""
+
+    name: str
+
+    def plan(self, observation: Observation) -> Plan:
+        """Plan one cycle."""
+        ...
+
+
+PlannerFactory = Callable[["Scenario"], Planner]
+_REGISTRY: dict[str, PlannerFactory] = {}
+
+
+def register_planner(name: str, description: str) -> Callable[[PlannerFactory], PlannerFactory]:
+    """Register a planner factory under ``name`` (``--planner NAME``)."""
+
+    def decorate(factory: PlannerFactory) -> PlannerFactory:
+        if name in _REGISTRY:
+            raise ValueError(f"planner '{name}' registered twice")
+        _REGISTRY[name] = factory
+        _DESCRIPTIONS[name] = description
+        return factory
+
+    return decorate
+
+
+_DESCRIPTIONS: dict[str, str] = {}
+
+
+def planner_names() -> dict[str, str]:
+    """Registered planners and their one-line descriptions."""
+    _load_builtin()
+    return dict(_DESCRIPTIONS)
+
+
+def make_planner(name: str, scenario: Scenario) -> Planner:
+    """Build the planner ``name`` for a scenario.
+
+    Raises:
+        KeyError: unknown name (the message lists the known ones).
+    """
+    _load_builtin()
+    if name not in _REGISTRY:
+        known = ", ".join(sorted(_REGISTRY))
+        raise KeyError(f"unknown planner '{name}' (known: {known})")
+    return _REGISTRY[name](scenario)
+
+
+def _load_builtin() -> None:
+    # Importing the modules registers their planners.
+    from . import idm  # noqa: F401

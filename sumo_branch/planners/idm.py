@@ -1,0 +1,145 @@
+"""An honest non-MPC baseline: IDM car following with a yield rule at the conflict.
+
+Not an optimiser — it returns a :class:`Plan` with no branches. The AV follows the
+Intelligent Driver Model (Treiber et al. 2000) towards its cruise speed, with a virtual
+leader standing in for what it must respect:
+
+- traffic light: a standing obstacle at the stop line while the light is red (the
+  light is only seen from ``s_br`` on);
+- merge: the HV, projected onto the shared lane, whenever the AV cannot reach the merge
+  point ``gap_time_s`` earlier than the HV (a decision kept once the AV yields);
+- intersection: a standing obstacle at the zone's start while the HV may still enter
+  the zone first (it has not cleared it, is not waiting before it, and the AV cannot
+  clear the zone ``gap_time_s`` before the HV arrives).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+from ..scenario import Scenario
+from .base import Observation, Plan, register_planner
+
+
+@dataclass(frozen=True)
+class IdmParams:
+    """IDM parameters.
+
+    Attributes:
+        time_headway_s: desired time headway ``T`` [s].
+        standstill_m: minimum bumper gap ``s0`` [m].
+        delta: acceleration exponent.
+        gap_time_s: time margin to go first at the conflict [s].
+    """
+
+    time_headway_s: float = 1.2
+    standstill_m: float = 3.0
+    delta: float = 4.0
+    gap_time_s: float = 2.0
+
+
+class IdmPlanner:
+    """IDM with a yield rule (see module docstring)."""
+
+    name = "idm"
+
+    def __init__(self, scenario: Scenario, params: IdmParams | None = None) -> None:
+        self.scenario = scenario
+        self.params = params or IdmParams()
+        ego = scenario.settings.ego
+        self.v0 = ego.v_ref_mps
+        self.a_max = ego.accel_max_mps2
+        self.b_comf = ego.comfort_brake_mps2
+        self.b_max = ego.brake_max_mps2
+        self.length = ego.length_m
+        self._yielding = False
+
+    def idm(self, v: float, gap_m: float = math.inf, v_lead: float = 0.0) -> float:
+        """IDM acceleration [m/s^2] for a bumper gap and leader speed (free road if inf)."""
+        p = self.params
+        free = 1.0 - (v / self.v0) ** p.delta
+        if math.isinf(gap_m):
+            return self.a_max * free
+        desired = p.standstill_m + max(
+            0.0,
+            v * p.time_headway_s + v * (v - v_lead) / (2.0 * math.sqrt(self.a_max * self.b_comf)),
+        )
+        return self.a_max * (free - (desired / max(gap_m, 0.1)) ** 2)
+
+    def plan(self, observation: Observation) -> Plan:
+        """One cycle."""
+        start = time.perf_counter()
+        ego = observation.ego
+        kind = self.scenario.kind
+        if kind == "traffic_light":
+            u = self._traffic_light(observation)
+        elif kind == "driver_type":
+            u = self._merge(observation)
+        else:
+            u = self._intersection(observation)
+        u = max(-self.b_max, min(self.a_max, u))
+        return Plan(
+            u0_mps2=u,
+            status="ok",
+            solve_ms=(time.perf_counter() - start) * 1e3,
+            info={"yielding": self._yielding, "v_mps": ego.v_mps},
+        )
+
+    def _stop_at(self, v: float, xi: float, xi_stop: float) -> float:
+        return self.idm(v, xi_stop - xi)
+
+    def _traffic_light(self, obs: Observation) -> float:
+        ego = obs.ego
+        if obs.light_red and ego.xi_m < 0.0:
+            self._yielding = True
+            return self._stop_at(ego.v_mps, ego.xi_m, -0.5)
+        self._yielding = False
+        return self.idm(ego.v_mps)
+
+    def _merge(self, obs: Observation) -> float:
+        ego, human = obs.ego, obs.human
+        if human is None or ego.xi_m > human.xi_m + 2.0 * self.length:
+            self._yielding = False
+            return self.idm(ego.v_mps)
+        if not self._yielding:
+            t_ego = _time_to(-ego.xi_m, ego.v_mps)
+            t_human = _time_to(-human.xi_m, human.v_mps)
+            ahead_now = ego.xi_m > human.xi_m
+            self._yielding = not (ahead_now or t_ego + self.params.gap_time_s < t_human)
+        if self._yielding:
+            human_length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
+            gap = human.xi_m - human_length - ego.xi_m
+            return self.idm(ego.v_mps, gap, human.v_mps)
+        return self.idm(ego.v_mps)
+
+    def _intersection(self, obs: Observation) -> float:
+        ego, human = obs.ego, obs.human
+        zone_ego = self.scenario.ego_conflict.zone_length_m
+        if human is None or ego.xi_m >= 0.0:
+            self._yielding = False
+            return self.idm(ego.v_mps)
+        zone_human = self.scenario.human_conflict.zone_length_m  # type: ignore[union-attr]
+        human_length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
+        cleared = human.xi_m - human_length > zone_human
+        waiting = human.xi_m < 0.0 and human.v_mps < 0.3 and obs.branch == "stop"
+        t_clear = _time_to(zone_ego + self.length - ego.xi_m, ego.v_mps)
+        t_human = _time_to(-human.xi_m, human.v_mps) if human.xi_m < 0.0 else 0.0
+        go = cleared or waiting or t_clear + self.params.gap_time_s < t_human
+        self._yielding = not go
+        if go:
+            return self.idm(ego.v_mps)
+        return self._stop_at(ego.v_mps, ego.xi_m, -0.5)
+
+
+def _time_to(distance_m: float, v_mps: float) -> float:
+    """Time to cover a distance at the current speed [s] (inf when standing)."""
+    if distance_m <= 0.0:
+        return 0.0
+    return distance_m / v_mps if v_mps > 0.1 else math.inf
+
+
+@register_planner("idm", "IDM car following with a yield rule at the conflict (non-MPC baseline)")
+def _make_idm(scenario: Scenario) -> IdmPlanner:
+    return IdmPlanner(scenario)

@@ -1,0 +1,588 @@
+"""Scenario files: typed, validated settings loaded from TOML.
+
+A scenario file (``scenarios/<name>.toml``) names its SUMO network, the vehicles and
+their initial states, the human driver's policies and decision model, the planner and
+its weights, SUMO options and the seed. ``extends = "other.toml"`` starts from another
+file and overrides only the keys it sets (tables are merged key by key), so variants are
+overrides of one base file, not copies.
+
+Every problem with a file is reported as one :class:`ScenarioError` naming the file,
+the field and the reason, e.g.::
+
+    scenarios/merge.toml: human.s_br_m: 310.0 is past the conflict point at 296.1 m
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tomllib
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .models.cost import CostWeights
+from .models.decision import DecisionParams
+from .models.humans import DriverParams, HumanPolicy, PolicyKind
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS_DIR = REPO_ROOT / "scenarios"
+
+_PROBABILITY_TOLERANCE = 1e-6
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used: names the file, the field and the reason."""
+
+    def __init__(self, file: Path | str, field: str | None, reason: str) -> None:
+        self.file = str(file)
+        self.field = field
+        self.reason = reason
+        where = f"{self.file}: {field}: " if field else f"{self.file}: "
+        super().__init__(where + reason)
+
+
+class _Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+PositiveFloat = Annotated[float, Field(gt=0.0)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class SumoSettings(_Settings):
+    """SUMO options of the scenario.
+
+    Attributes:
+        options: extra SUMO command-line options, passed through as given.
+        additional_routes: extra ``.rou.xml`` files (e.g. background traffic driven by
+            SUMO's own models), relative to the scenario file.
+    """
+
+    options: list[str] = Field(default_factory=list)
+    additional_routes: list[str] = Field(default_factory=list)
+
+
+class EgoSettings(_Settings):
+    """The autonomous vehicle (AV).
+
+    Attributes:
+        route: SUMO edge ids of its route.
+        depart_pos_m: initial position on the first edge [m].
+        depart_speed_mps: initial speed [m/s].
+        v_ref_mps: desired cruising speed [m/s].
+        length_m: vehicle length [m].
+        accel_max_mps2: largest acceleration [m/s^2].
+        brake_max_mps2: largest (emergency) braking [m/s^2].
+        comfort_brake_mps2: braking of the safe fallback [m/s^2].
+        v_max_mps: speed limit of the AV [m/s].
+    """
+
+    route: list[str] = Field(min_length=1)
+    depart_pos_m: NonNegativeFloat
+    depart_speed_mps: NonNegativeFloat
+    v_ref_mps: PositiveFloat
+    length_m: PositiveFloat = 5.0
+    accel_max_mps2: PositiveFloat = 3.0
+    brake_max_mps2: PositiveFloat = 8.0
+    comfort_brake_mps2: PositiveFloat = 4.0
+    v_max_mps: PositiveFloat = 25.0
+
+
+class DriverSettings(_Settings):
+    """Gains and limits of the human driver (see :class:`DriverParams`)."""
+
+    k_v: PositiveFloat = DriverParams.k_v
+    k_d: PositiveFloat = DriverParams.k_d
+    d_ref_m: PositiveFloat = DriverParams.d_ref_m
+    accel_max_mps2: PositiveFloat = DriverParams.accel_max_mps2
+    brake_limit_mps2: PositiveFloat = DriverParams.brake_limit_mps2
+
+    def params(self) -> DriverParams:
+        """The pure-model parameters."""
+        return DriverParams(**self.model_dump())
+
+
+class HumanSettings(_Settings):
+    """The interacting human-driven vehicle (HV).
+
+    Attributes:
+        route: SUMO edge ids of its route.
+        depart_pos_m: initial position on the first edge [m].
+        depart_speed_mps: initial speed [m/s].
+        length_m: vehicle length [m].
+        s_br_m: branching point ``s_br``, path length along its route [m]; must lie
+            between the departure and the conflict point.
+        v_ref_before_mps: reference speed of ``pi_before`` (velocity tracking) [m/s].
+        driver: gains and limits.
+    """
+
+    route: list[str] = Field(min_length=1)
+    depart_pos_m: NonNegativeFloat
+    depart_speed_mps: NonNegativeFloat
+    length_m: PositiveFloat = 5.0
+    s_br_m: NonNegativeFloat
+    v_ref_before_mps: PositiveFloat
+    driver: DriverSettings = Field(default_factory=DriverSettings)
+
+
+class DriverTypeOption(_Settings):
+    """One merge driver type: a vehicle-following policy with its reference speed."""
+
+    name: str = Field(min_length=1)
+    v_ref_mps: PositiveFloat
+    probability: Probability
+
+
+class DriverTypeDecision(_Settings):
+    """Merge: at ``s_br`` the HV becomes a fast / keep / slow driver."""
+
+    kind: Literal["driver_type"]
+    types: list[DriverTypeOption] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> DriverTypeDecision:
+        _check_probabilities({t.name: t.probability for t in self.types}, "types")
+        return self
+
+
+class CrossingDecision(_Settings):
+    """Intersection: at ``s_br`` the HV crosses or stops, sampled from ``P_cross``.
+
+    Attributes:
+        v_cross_mps: reference speed of the ``cross`` policy (keeps its speed) [m/s].
+        stop_margin_m: the ``stop`` policy halts this far before the conflict zone [m].
+        a_per_s, b_per_s, w, accel_max_mps2, decel_max_mps2, v_limit_mps, v_eps_mps:
+            parameters of the decision model (:class:`DecisionParams`; assumptions, see
+            the README).
+        fixed_probabilities: the probabilities the ``--fixed-probabilities`` planner
+            variant assumes, ``{cross = .., stop = ..}``.
+    """
+
+    kind: Literal["crossing"]
+    v_cross_mps: PositiveFloat
+    stop_margin_m: NonNegativeFloat = 2.0
+    a_per_s: float = DecisionParams.a_per_s
+    b_per_s: float = DecisionParams.b_per_s
+    w: Probability = DecisionParams.w
+    accel_max_mps2: PositiveFloat = DecisionParams.accel_max_mps2
+    decel_max_mps2: PositiveFloat = DecisionParams.decel_max_mps2
+    v_limit_mps: PositiveFloat = DecisionParams.v_limit_mps
+    v_eps_mps: PositiveFloat = DecisionParams.v_eps_mps
+    fixed_probabilities: dict[str, Probability] = Field(
+        default_factory=lambda: {"cross": 0.5, "stop": 0.5}
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> CrossingDecision:
+        if set(self.fixed_probabilities) != {"cross", "stop"}:
+            raise ValueError(
+                "fixed_probabilities must name exactly 'cross' and 'stop', got "
+                f"{sorted(self.fixed_probabilities)}"
+            )
+        _check_probabilities(self.fixed_probabilities, "fixed_probabilities")
+        return self
+
+    def params(self) -> DecisionParams:
+        """The pure-model parameters."""
+        return DecisionParams(
+            a_per_s=self.a_per_s,
+            b_per_s=self.b_per_s,
+            w=self.w,
+            accel_max_mps2=self.accel_max_mps2,
+            decel_max_mps2=self.decel_max_mps2,
+            v_limit_mps=self.v_limit_mps,
+            v_eps_mps=self.v_eps_mps,
+        )
+
+
+class TrafficLightDecision(_Settings):
+    """Traffic light: red with probability ``p_red``, revealed to the AV at its ``s_br``.
+
+    Attributes:
+        tls_id: id of the traffic light in the network.
+        p_red: probability that the light is red when the AV reaches ``s_br``.
+        s_br_m: path length along the AV's route at which it sees the light [m].
+        red_duration_s: a red light turns green this long after it was revealed [s].
+    """
+
+    kind: Literal["traffic_light"]
+    tls_id: str = "light"
+    p_red: Probability
+    s_br_m: NonNegativeFloat
+    red_duration_s: PositiveFloat = 10.0
+
+
+Decision = Annotated[
+    DriverTypeDecision | CrossingDecision | TrafficLightDecision, Field(discriminator="kind")
+]
+
+
+class WeightSettings(_Settings):
+    """Stage-cost weights (see :class:`CostWeights`)."""
+
+    q_v: NonNegativeFloat = CostWeights.q_v
+    r_u: NonNegativeFloat = CostWeights.r_u
+    r_j: NonNegativeFloat = CostWeights.r_j
+
+    def weights(self) -> CostWeights:
+        """The pure-model weights."""
+        return CostWeights(**self.model_dump())
+
+
+class PlannerSettings(_Settings):
+    """The AV's planner.
+
+    Attributes:
+        name: planner name from the registry (``sumo-branch run --help`` lists them).
+        period_s: planning period [s]; a multiple of the SUMO step.
+        horizon_s: prediction horizon [s].
+        dt_s: prediction step [s]; a multiple of the SUMO step.
+        dt_obs_s: observation delay ``dt_obs`` after branching [s].
+        d_safe_m: bumper-to-bumper distance kept after the merge point [m].
+        zone_margin_m: margin around the intersection's conflict zone [m].
+        interaction: predict the HV as interaction-aware (reacting to the AV).
+        fixed_probabilities: use the scenario's fixed branch probabilities instead of
+            the decision model (intersection).
+        weights: stage-cost weights.
+    """
+
+    name: str = "idm"
+    period_s: PositiveFloat = 0.2
+    horizon_s: PositiveFloat = 8.0
+    dt_s: PositiveFloat = 0.2
+    dt_obs_s: NonNegativeFloat = 0.6
+    d_safe_m: NonNegativeFloat = 4.0
+    zone_margin_m: NonNegativeFloat = 1.0
+    interaction: bool = True
+    fixed_probabilities: bool = False
+    weights: WeightSettings = Field(default_factory=WeightSettings)
+
+
+class ScenarioFile(_Settings):
+    """The schema of a scenario file (see ``scenarios/*.toml`` for documented examples).
+
+    Attributes:
+        name: scenario name.
+        description: one line for humans.
+        network: the SUMO ``.net.xml``, relative to the scenario file.
+        seed: seed of the episode (SUMO's ``--seed`` and the decision sampling).
+        step_s: SUMO step length [s].
+        duration_s: episode length; the closed-loop cost is summed over it [s].
+        goal_after_conflict_m: travel time is measured until the AV's front is this far
+            past its conflict point (the conflict zone's end, at the intersection) [m].
+    """
+
+    name: str = Field(min_length=1)
+    description: str = ""
+    network: str
+    seed: Annotated[int, Field(ge=0)] = 0
+    step_s: PositiveFloat = 0.1
+    duration_s: PositiveFloat = 20.0
+    goal_after_conflict_m: NonNegativeFloat = 30.0
+    sumo: SumoSettings = Field(default_factory=SumoSettings)
+    ego: EgoSettings
+    human: HumanSettings | None = None
+    decision: Decision
+    planner: PlannerSettings = Field(default_factory=PlannerSettings)
+
+
+@dataclass(frozen=True)
+class RouteConflict:
+    """Where a route meets the conflict, from the network geometry.
+
+    Attributes:
+        s_conflict_m: path length of the conflict point: merge point, start of the
+            intersection's conflict zone (including the margin) or the stop line [m].
+        zone_length_m: length of the conflict zone along the route (0 for a merge point
+            or a stop line) [m].
+        route_length_m: total path length of the route [m].
+    """
+
+    s_conflict_m: float
+    zone_length_m: float
+    route_length_m: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded, validated scenario: the settings plus what the network tells about them.
+
+    Attributes:
+        file: the scenario file it came from.
+        settings: the validated settings.
+        network_file: absolute path of the ``.net.xml``.
+        ego_conflict: conflict geometry along the AV's route.
+        human_conflict: conflict geometry along the HV's route (``None`` without HV).
+        additional_routes: absolute paths of extra route files.
+    """
+
+    file: Path
+    settings: ScenarioFile
+    network_file: Path
+    ego_conflict: RouteConflict
+    human_conflict: RouteConflict | None
+    additional_routes: tuple[Path, ...]
+
+    @property
+    def name(self) -> str:
+        """Scenario name."""
+        return self.settings.name
+
+    @property
+    def kind(self) -> str:
+        """``driver_type`` (merge), ``crossing`` (intersection) or ``traffic_light``."""
+        return self.settings.decision.kind
+
+    @property
+    def steps_per_plan(self) -> int:
+        """SUMO steps per planning period."""
+        return round(self.settings.planner.period_s / self.settings.step_s)
+
+    @cached_property
+    def human_policies(self) -> tuple[HumanPolicy, ...]:
+        """The HV's possible policies after ``s_br`` (the tree's child branches)."""
+        decision = self.settings.decision
+        if isinstance(decision, DriverTypeDecision):
+            return tuple(
+                HumanPolicy(t.name, PolicyKind.FOLLOW, v_ref_mps=t.v_ref_mps)
+                for t in decision.types
+            )
+        if isinstance(decision, CrossingDecision):
+            return (
+                HumanPolicy("cross", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps),
+                HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=-decision.stop_margin_m),
+            )
+        return ()
+
+    @cached_property
+    def human_policy_before(self) -> HumanPolicy | None:
+        """``pi_before``: velocity tracking at the HV's initial reference speed."""
+        if self.settings.human is None:
+            return None
+        return HumanPolicy("before", PolicyKind.TRACK, self.settings.human.v_ref_before_mps)
+
+    def with_overrides(self, **changes: Any) -> Scenario:
+        """A copy with top-level or dotted settings replaced, re-validated.
+
+        Args:
+            **changes: e.g. ``seed=3`` or ``{"planner.name": "branch"}`` passed as
+                ``**{"planner.name": "branch"}``.
+        """
+        data = self.settings.model_dump()
+        for dotted, value in changes.items():
+            _set_dotted(data, dotted.split("."), value)
+        return _build(self.file, data)
+
+
+def _set_dotted(data: dict[str, Any], keys: Sequence[str], value: Any) -> None:
+    node = data
+    for key in keys[:-1]:
+        node = node.setdefault(key, {})
+    node[keys[-1]] = value
+
+
+def _check_probabilities(probabilities: Mapping[str, float], field: str) -> None:
+    total = sum(probabilities.values())
+    if not math.isclose(total, 1.0, abs_tol=_PROBABILITY_TOLERANCE):
+        raise ValueError(f"{field}: probabilities sum to {total:g}, not 1")
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A shipped scenario name (``merge``) or a path to a ``.toml`` file."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.exists():
+        return candidate
+    shipped = SCENARIOS_DIR / f"{name_or_path}.toml"
+    if shipped.exists():
+        return shipped
+    names = ", ".join(shipped_scenarios()) or "none found"
+    raise ScenarioError(candidate, None, f"no such scenario file or shipped name ({names})")
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios in ``scenarios/``."""
+    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+
+
+def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    if not path.is_file():
+        raise ScenarioError(path, None, "file not found")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(path, None, f"TOML syntax error: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(path, None, f"not UTF-8 text: {err}") from None
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str):
+        raise ScenarioError(path, "extends", "must be a file name (string)")
+    base_path = (path.parent / base_name).resolve()
+    if base_path in chain or base_path == path.resolve():
+        raise ScenarioError(path, "extends", f"circular extends through {base_path}")
+    base = _read_toml(base_path, (*chain, path.resolve()))
+    return _deep_merge(base, data)
+
+
+def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = _deep_merge(dict(merged[key]), value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _field_name(location: Sequence[int | str]) -> str:
+    parts: list[str] = []
+    for item in location:
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        elif item in ("driver_type", "crossing", "traffic_light") and parts == ["decision"]:
+            continue  # the discriminated-union tag pydantic inserts
+        else:
+            parts.append(("." if parts else "") + item)
+    return "".join(parts) or "(top level)"
+
+
+def _validation_error(path: Path, err: ValidationError) -> ScenarioError:
+    problems = err.errors(include_url=False)
+    first = problems[0]
+    field = _field_name(first["loc"])
+    reason = first["msg"].removeprefix("Value error, ")
+    if "input" in first and first["type"] not in ("missing", "extra_forbidden"):
+        reason += f" (got {first['input']!r})"
+    if first["type"] == "extra_forbidden":
+        reason = "unknown key"
+    if len(problems) > 1:
+        others = "; ".join(
+            f"{_field_name(p['loc'])}: {p['msg'].removeprefix('Value error, ')}"
+            for p in problems[1:4]
+        )
+        reason += f" (also: {others})"
+    return ScenarioError(path, field, reason)
+
+
+def _build(path: Path, data: dict[str, Any]) -> Scenario:
+    try:
+        settings = ScenarioFile.model_validate(data)
+    except ValidationError as err:
+        raise _validation_error(path, err) from None
+    return _with_network(path, settings)
+
+
+def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
+    # Imported here: the network geometry needs sumolib, the schema above does not.
+    from .sumo.geometry import route_geometry
+
+    network_file = (path.parent / settings.network).resolve()
+    if not network_file.is_file():
+        raise ScenarioError(path, "network", f"network file {network_file} not found")
+    _check_steps(path, settings)
+    additional = []
+    for index, route_file in enumerate(settings.sumo.additional_routes):
+        resolved = (path.parent / route_file).resolve()
+        if not resolved.is_file():
+            raise ScenarioError(path, f"sumo.additional_routes[{index}]", f"{resolved} not found")
+        additional.append(resolved)
+
+    decision = settings.decision
+    margin = settings.planner.zone_margin_m if decision.kind == "crossing" else 0.0
+
+    def conflict(route: Sequence[str], field: str) -> RouteConflict:
+        try:
+            geometry = route_geometry(network_file, route)
+        except ValueError as err:
+            raise ScenarioError(path, field, str(err)) from None
+        if decision.kind == "driver_type":
+            return RouteConflict(geometry.junction_exit_m, 0.0, geometry.length_m)
+        if decision.kind == "crossing":
+            zone = geometry.junction_exit_m - geometry.junction_entry_m + 2.0 * margin
+            return RouteConflict(geometry.junction_entry_m - margin, zone, geometry.length_m)
+        return RouteConflict(geometry.junction_entry_m, 0.0, geometry.length_m)
+
+    ego_conflict = conflict(settings.ego.route, "ego.route")
+    _check_departure(path, "ego", settings.ego.depart_pos_m, ego_conflict)
+    human_conflict = None
+    if decision.kind in ("driver_type", "crossing"):
+        human = settings.human
+        if human is None:
+            raise ScenarioError(path, "human", f"a '{decision.kind}' decision needs a [human]")
+        human_conflict = conflict(human.route, "human.route")
+        _check_departure(path, "human", human.depart_pos_m, human_conflict)
+        if not human.depart_pos_m < human.s_br_m < human_conflict.s_conflict_m:
+            raise ScenarioError(
+                path,
+                "human.s_br_m",
+                f"{human.s_br_m:g} m must lie after the departure ({human.depart_pos_m:g} m) "
+                f"and before the conflict point at {human_conflict.s_conflict_m:.1f} m",
+            )
+    elif isinstance(decision, TrafficLightDecision):
+        if not settings.ego.depart_pos_m < decision.s_br_m < ego_conflict.s_conflict_m:
+            raise ScenarioError(
+                path,
+                "decision.s_br_m",
+                f"{decision.s_br_m:g} m must lie after the AV's departure "
+                f"({settings.ego.depart_pos_m:g} m) and before the stop line at "
+                f"{ego_conflict.s_conflict_m:.1f} m",
+            )
+    return Scenario(
+        file=path,
+        settings=settings,
+        network_file=network_file,
+        ego_conflict=ego_conflict,
+        human_conflict=human_conflict,
+        additional_routes=tuple(additional),
+    )
+
+
+def _check_departure(path: Path, who: str, depart_pos_m: float, conflict: RouteConflict) -> None:
+    if depart_pos_m >= conflict.s_conflict_m:
+        raise ScenarioError(
+            path,
+            f"{who}.depart_pos_m",
+            f"{depart_pos_m:g} m is not before the conflict point at {conflict.s_conflict_m:.1f} m",
+        )
+
+
+def _check_steps(path: Path, settings: ScenarioFile) -> None:
+    step = settings.step_s
+    for field, value in (
+        ("planner.period_s", settings.planner.period_s),
+        ("planner.dt_s", settings.planner.dt_s),
+    ):
+        ratio = value / step
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ScenarioError(
+                path, field, f"{value:g} s is not a multiple of the SUMO step {step:g} s"
+            )
+    if settings.duration_s < step:
+        raise ScenarioError(path, "duration_s", "shorter than one step")
+
+
+def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
+    """Load and validate a scenario.
+
+    Args:
+        name_or_path: a shipped scenario name (``merge``) or a path to a ``.toml`` file.
+        **overrides: dotted settings to replace before validation, e.g.
+            ``**{"planner.name": "idm", "seed": 3}``.
+
+    Returns:
+        The validated scenario.
+
+    Raises:
+        ScenarioError: the file, the field and the reason when anything is wrong.
+    """
+    path = resolve_scenario_path(name_or_path)
+    data = _read_toml(path)
+    for dotted, value in overrides.items():
+        _set_dotted(data, dotted.split("."), value)
+    return _build(path, data)

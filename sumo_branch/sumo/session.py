@@ -1,0 +1,233 @@
+"""A SUMO run as a context manager: ``with SumoSession(run) as sim: ...``.
+
+The command line is built in one place (:func:`sumo_command`). ``libsumo`` runs SUMO
+in-process (fast, one simulation per process); ``gui=True`` starts ``sumo-gui`` through
+TraCI with the same command line. Controlled vehicles get speed mode 32: every check
+SUMO would apply to a commanded speed is off (safe speed, acceleration and deceleration
+limits, right of way, red lights); bit 5 set means "disregard right of way within
+intersections" — our planner and human policies own safety. Their speed is then set
+each step to ``v + u dt`` with ``setSpeed``, which SUMO's ballistic update turns into
+exactly the model step of :mod:`sumo_branch.models.vehicle`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from .binaries import find_binary
+
+SPEED_MODE_ALL_CHECKS_OFF = 32
+"""Speed mode for the AV and the HV: bits 0-4 off (no safe-speed, accel, decel,
+right-of-way or red-light checks), bit 5 on (inverted: disregard right of way inside
+junctions)."""
+
+_VAR_SPEED = 64  # traci.constants.VAR_SPEED
+_VAR_DISTANCE = 132  # traci.constants.VAR_DISTANCE
+
+
+class SumoError(RuntimeError):
+    """SUMO could not start or failed during the run."""
+
+
+@dataclass(frozen=True)
+class SumoRun:
+    """Everything that goes on the SUMO command line.
+
+    Attributes:
+        net_file: the ``.net.xml``.
+        route_files: ``.rou.xml`` files (controlled vehicles first, then extra traffic).
+        step_s: step length [s].
+        seed: SUMO's ``--seed``.
+        end_s: simulation end time [s].
+        output_dir: directory for SUMO's tripinfo and statistics outputs (``None``: none).
+        output_prefix: ``--output-prefix`` for these outputs (one per run in parallel).
+        gui: run ``sumo-gui`` through TraCI instead of libsumo.
+        extra_args: further SUMO options, passed through as given (scenario, then CLI).
+    """
+
+    net_file: Path
+    route_files: tuple[Path, ...]
+    step_s: float
+    seed: int
+    end_s: float
+    output_dir: Path | None = None
+    output_prefix: str = ""
+    gui: bool = False
+    extra_args: tuple[str, ...] = field(default_factory=tuple)
+
+    def output_files(self) -> dict[str, Path]:
+        """The SUMO output files this run writes, by kind."""
+        if self.output_dir is None:
+            return {}
+        return {
+            "tripinfo": self.output_dir / f"{self.output_prefix}tripinfo.xml",
+            "statistics": self.output_dir / f"{self.output_prefix}statistics.xml",
+        }
+
+
+def sumo_command(run: SumoRun) -> list[str]:
+    """The SUMO command line of a run (the only place it is built)."""
+    binary = find_binary("sumo-gui" if run.gui else "sumo")
+    command = [
+        str(binary),
+        "--net-file",
+        str(run.net_file),
+        "--route-files",
+        ",".join(str(p) for p in run.route_files),
+        "--step-length",
+        f"{run.step_s:g}",
+        "--step-method.ballistic",
+        "true",
+        "--seed",
+        str(run.seed),
+        "--end",
+        f"{run.end_s:g}",
+        "--no-step-log",
+        "true",
+        "--duration-log.disable",
+        "true",
+        "--collision.check-junctions",
+        "true",
+        "--collision.action",
+        "warn",
+        "--time-to-teleport",
+        "-1",
+    ]
+    outputs = run.output_files()
+    if outputs:
+        command += [
+            "--output-prefix",
+            run.output_prefix,
+            "--tripinfo-output",
+            str(run.output_dir / "tripinfo.xml"),
+            "--tripinfo-output.write-unfinished",
+            "true",
+            "--statistic-output",
+            str(run.output_dir / "statistics.xml"),
+        ]
+    if run.gui:
+        command += ["--start", "true", "--quit-on-end", "true"]
+    return command + list(run.extra_args)
+
+
+class SumoSession:
+    """A running SUMO simulation.
+
+    Use as a context manager; SUMO is closed on exit, also after an error.
+    """
+
+    def __init__(self, run: SumoRun) -> None:
+        self.run = run
+        self._api: ModuleType | None = None
+        self._subscribed: set[str] = set()
+
+    # -- life cycle -------------------------------------------------------------------
+    def __enter__(self) -> SumoSession:
+        command = sumo_command(self.run)
+        if self.run.output_dir is not None:
+            self.run.output_dir.mkdir(parents=True, exist_ok=True)
+        if self.run.gui:
+            import traci
+
+            api: Any = traci
+            try:
+                traci.start(command)
+            except Exception as err:  # traci raises plain exceptions on start-up
+                raise SumoError(f"sumo-gui did not start: {err}") from err
+        else:
+            import libsumo
+
+            api = libsumo
+            try:
+                libsumo.start(command)
+            except Exception as err:  # libsumo.TraCIException and friends
+                raise SumoError(f"SUMO did not start ({' '.join(command)}): {err}") from err
+        self._api = api
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close SUMO (writes its outputs); safe to call twice."""
+        if self._api is not None:
+            api, self._api = self._api, None
+            with contextlib.suppress(Exception):  # closing a dead connection is fine
+                api.close()
+
+    @property
+    def api(self) -> Any:
+        """The libsumo or traci module of this session."""
+        if self._api is None:
+            raise SumoError("the SUMO session is not running")
+        return self._api
+
+    # -- time -------------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance one step."""
+        try:
+            self.api.simulationStep()
+        except Exception as err:
+            raise SumoError(f"SUMO failed in simulationStep: {err}") from err
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time [s]."""
+        return float(self.api.simulation.getTime())
+
+    # -- vehicles ---------------------------------------------------------------------
+    def vehicle_ids(self) -> tuple[str, ...]:
+        """Vehicles currently in the network."""
+        return tuple(self.api.vehicle.getIDList())
+
+    def take_control(self, vehicle_id: str) -> None:
+        """Switch off SUMO's checks for a vehicle and subscribe to its state."""
+        vehicle = self.api.vehicle
+        vehicle.setSpeedMode(vehicle_id, SPEED_MODE_ALL_CHECKS_OFF)
+        vehicle.setLaneChangeMode(vehicle_id, 0)
+        vehicle.subscribe(vehicle_id, [_VAR_SPEED, _VAR_DISTANCE])
+        self._subscribed.add(vehicle_id)
+
+    def odometer(self, vehicle_id: str) -> tuple[float, float] | None:
+        """``(distance driven since departure [m], speed [m/s])`` or ``None`` if gone."""
+        results = self.api.vehicle.getSubscriptionResults(vehicle_id)
+        if not results:
+            return None
+        return float(results[_VAR_DISTANCE]), float(results[_VAR_SPEED])
+
+    def set_speed(self, vehicle_id: str, speed_mps: float) -> None:
+        """Command the speed the vehicle has at the end of the next step [m/s]."""
+        self.api.vehicle.setSpeed(vehicle_id, max(0.0, speed_mps))
+
+    def colliding_vehicles(self) -> tuple[str, ...]:
+        """Vehicles SUMO saw colliding in the last step."""
+        return tuple(self.api.simulation.getCollidingVehiclesIDList())
+
+    def arrived_vehicles(self) -> tuple[str, ...]:
+        """Vehicles that reached the end of their route in the last step."""
+        return tuple(self.api.simulation.getArrivedIDList())
+
+    # -- traffic lights ---------------------------------------------------------------
+    def set_light(self, tls_id: str, state: str) -> None:
+        """Set a traffic light's signal state (e.g. ``"r"`` or ``"G"``) and hold it."""
+        tls = self.api.trafficlight
+        tls.setRedYellowGreenState(tls_id, state)
+        tls.setPhaseDuration(tls_id, 1e6)
+
+    def light_state(self, tls_id: str) -> str:
+        """A traffic light's current signal state."""
+        return str(self.api.trafficlight.getRedYellowGreenState(tls_id))
+
+    def light_links(self, tls_id: str) -> int:
+        """Number of signal indices of a traffic light."""
+        return len(self.api.trafficlight.getRedYellowGreenState(tls_id))
+
+
+def parse_extra_args(args: Sequence[str]) -> tuple[str, ...]:
+    """SUMO options passed through from the command line (after ``--``)."""
+    return tuple(a for a in args if a != "--")
