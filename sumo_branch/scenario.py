@@ -418,6 +418,7 @@ def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
         raise ScenarioError(path, None, f"TOML syntax error: {err}") from None
     except UnicodeDecodeError as err:
         raise ScenarioError(path, None, f"not UTF-8 text: {err}") from None
+    _anchor_paths(data, path.parent)
     base_name = data.pop("extends", None)
     if base_name is None:
         return data
@@ -428,6 +429,23 @@ def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
         raise ScenarioError(path, "extends", f"circular extends through {base_path}")
     base = _read_toml(base_path, (*chain, path.resolve()))
     return _deep_merge(base, data)
+
+
+def _anchor_paths(data: dict[str, Any], directory: Path) -> None:
+    """Make the file paths of a scenario absolute, relative to the file that names them.
+
+    So a file that ``extends`` another one in a different folder keeps the network and
+    route files of its base.
+    """
+    network = data.get("network")
+    if isinstance(network, str):
+        data["network"] = str((directory / network).resolve())
+    sumo = data.get("sumo")
+    if isinstance(sumo, dict) and isinstance(sumo.get("additional_routes"), list):
+        sumo["additional_routes"] = [
+            str((directory / p).resolve()) if isinstance(p, str) else p
+            for p in sumo["additional_routes"]
+        ]
 
 
 def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:

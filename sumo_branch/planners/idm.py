@@ -111,7 +111,11 @@ class IdmPlanner:
         if self._yielding:
             human_length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
             gap = human.xi_m - human_length - ego.xi_m
-            return self.idm(ego.v_mps, gap, human.v_mps)
+            u = self.idm(ego.v_mps, gap, human.v_mps)
+            # Side by side on separate lanes the projected gap is near zero; there is room
+            # to open it comfortably while the merge point is far.
+            far_m = ego.v_mps**2 / (2.0 * self.b_comf) + self.params.standstill_m
+            return max(u, -self.b_comf) if -ego.xi_m > far_m else u
         return self.idm(ego.v_mps)
 
     def _intersection(self, obs: Observation) -> float:

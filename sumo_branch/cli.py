@@ -1,0 +1,203 @@
+"""The ``sumo-branch`` command.
+
+::
+
+    sumo-branch run SCENARIO [--planner NAME] [--seed N] [--gui] [--out DIR] [--json]
+                             [--no-interaction] [--fixed-probabilities] [-- SUMO_ARGS...]
+    sumo-branch scenarios            # list shipped scenarios and planners
+    sumo-branch check SCENARIO...    # validate scenario files
+    sumo-branch networks [--check] [NAME...]   # rebuild networks/ with netconvert
+
+Every error ends as one line on stderr and a non-zero exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+EXIT_USAGE = 2
+EXIT_ERROR = 1
+
+
+def _split_passthrough(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split ``argv`` at the first ``--``: our options, then SUMO's."""
+    argv = list(argv)
+    if "--" in argv:
+        index = argv.index("--")
+        return argv[:index], argv[index + 1 :]
+    return argv, []
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sumo-branch",
+        description="Branch MPC with interaction- and decision-aware human models in SUMO.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = commands.add_parser(
+        "run",
+        help="run one closed-loop episode",
+        description="Run one closed-loop episode. SUMO options after `--` are passed through.",
+    )
+    run.add_argument("scenario", help="shipped scenario name (merge, ...) or path to a .toml")
+    _planner_options(run)
+    run.add_argument("--seed", type=int, help="episode seed (SUMO --seed and the HV's draw)")
+    run.add_argument("--gui", action="store_true", help="run sumo-gui (TraCI) instead of libsumo")
+    run.add_argument("--out", type=Path, help="write trajectories, summary and SUMO outputs here")
+    run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    commands.add_parser("scenarios", help="list shipped scenarios and planners")
+
+    check = commands.add_parser("check", help="validate scenario files")
+    check.add_argument("scenarios", nargs="+", help="names or paths")
+
+    networks = commands.add_parser("networks", help="rebuild networks/ with netconvert")
+    networks.add_argument("--check", action="store_true", help="compare, do not write")
+    networks.add_argument("names", nargs="*", help="networks (default: all)")
+    return parser
+
+
+def _planner_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--planner", help="planner name (default: the scenario's)")
+    parser.add_argument(
+        "--no-interaction",
+        action="store_true",
+        help="predict the HV as non-interactive (ignores the AV)",
+    )
+    parser.add_argument(
+        "--fixed-probabilities",
+        action="store_true",
+        help="use the scenario's fixed branch probabilities instead of the decision model",
+    )
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    overrides: dict[str, Any] = {}
+    if args.planner:
+        overrides["planner.name"] = args.planner
+    if args.no_interaction:
+        overrides["planner.interaction"] = False
+    if args.fixed_probabilities:
+        overrides["planner.fixed_probabilities"] = True
+    return overrides
+
+
+def _format_summary(summary: dict[str, Any]) -> str:
+    def number(value: Any, unit: str = "", digits: int = 2) -> str:
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return "-"
+        return f"{value:.{digits}f}{unit}"
+
+    solve = summary["solve_ms"]
+    safe = not (summary["collision"] or summary["red_light_violation"])
+    lines = [
+        f"scenario {summary['scenario']}  planner {summary['planner']}  seed {summary['seed']}",
+        f"  HV decision        {summary['hv_decision'] or '-'}"
+        + (
+            f" (P_cross {summary['p_cross_at_branch']:.3f})"
+            if summary.get("p_cross_at_branch") is not None
+            else ""
+        ),
+        f"  safety             {'safe' if safe else 'UNSAFE'}: collision "
+        f"{'yes' if summary['collision'] else 'no'}, red-light violation "
+        f"{'yes' if summary['red_light_violation'] else 'no'}, min gap "
+        f"{number(summary['min_gap_m'], ' m')}",
+        f"  closed-loop cost   {number(summary['closed_loop_cost'])}",
+        f"  travel time        {number(summary['travel_time_s'], ' s')}",
+        f"  max deceleration   {number(summary['max_decel_mps2'], ' m/s^2')}",
+        f"  planning cycles    {summary['planning_cycles']}: solve median "
+        f"{number(solve['median'], ' ms', 3)}, p95 {number(solve['p95'], ' ms', 3)}, max "
+        f"{number(solve['max'], ' ms', 3)}; solver failures {summary['solver_failures']}",
+    ]
+    for kind, path in summary.get("outputs", {}).items():
+        lines.append(f"  wrote {kind:<17}{path}")
+    return "\n".join(lines)
+
+
+def _cmd_run(args: argparse.Namespace, sumo_args: list[str]) -> int:
+    from .cosim import run_episode
+    from .planners import make_planner
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, **_overrides(args))
+    planner = make_planner(scenario.settings.planner.name, scenario)
+    result = run_episode(
+        scenario, planner, seed=args.seed, out_dir=args.out, gui=args.gui, sumo_args=sumo_args
+    )
+    if args.json:
+        print(json.dumps(result.summary, allow_nan=False))
+    else:
+        print(_format_summary(result.summary))
+    return 0
+
+
+def _cmd_scenarios() -> int:
+    from .planners import planner_names
+    from .scenario import load_scenario, shipped_scenarios
+
+    print("scenarios:")
+    for name in shipped_scenarios():
+        print(f"  {name:<24}{load_scenario(name).settings.description}")
+    print("planners:")
+    for name, description in sorted(planner_names().items()):
+        print(f"  {name:<24}{description}")
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from .scenario import load_scenario
+
+    for name in args.scenarios:
+        scenario = load_scenario(name)
+        print(f"{scenario.file}: ok ({scenario.kind}, planner {scenario.settings.planner.name})")
+    return 0
+
+
+def _cmd_networks(args: argparse.Namespace) -> int:
+    from .sumo import netbuild
+
+    return netbuild.main([*(["--check"] if args.check else []), *args.names])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sumo-branch``; returns the exit status."""
+    ours, sumo_args = _split_passthrough(sys.argv[1:] if argv is None else argv)
+    args = _parser().parse_args(ours)
+    if sumo_args and args.command != "run":
+        print("sumo-branch: SUMO options after -- are only taken by 'run'", file=sys.stderr)
+        return EXIT_USAGE
+    from .scenario import ScenarioError
+    from .sumo.binaries import SumoNotFoundError
+    from .sumo.session import SumoError
+
+    try:
+        if args.command == "run":
+            return _cmd_run(args, sumo_args)
+        if args.command == "scenarios":
+            return _cmd_scenarios()
+        if args.command == "check":
+            return _cmd_check(args)
+        return _cmd_networks(args)
+    except ScenarioError as err:
+        print(f"sumo-branch: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyError as err:  # unknown planner and other lookups by name
+        print(f"sumo-branch: {err.args[0]}", file=sys.stderr)
+        return EXIT_USAGE
+    except (SumoError, SumoNotFoundError, OSError) as err:
+        print(f"sumo-branch: {err}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("sumo-branch: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
