@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -155,3 +156,22 @@ def test_cli_passes_sumo_options_through(capsys: pytest.CaptureFixture) -> None:
     assert main(["run", "traffic_light", "--json", "--", "--no-such-option", "1"]) == 1
     err = capsys.readouterr().err
     assert "no-such-option" in err
+
+
+def test_background_traffic_runs_on_sumo_models(tmp_path: Path) -> None:
+    scenario = load_scenario("merge_traffic")
+    summary = run_episode(scenario, seed=0, out_dir=tmp_path).summary
+    tripinfo = Path(summary["outputs"]["tripinfo"]).read_text()
+    assert tripinfo.count('id="main_road.') >= 3
+    assert not summary["collision"] and summary["sumo_collisions"] == []
+
+
+def test_gui_switch_builds_the_same_command_for_sumo_gui(tmp_path: Path) -> None:
+    from sumo_branch.sumo.session import SumoRun, sumo_command
+
+    run = SumoRun(Path("n.net.xml"), (Path("r.rou.xml"),), 0.1, 4, 20.0, tmp_path, "p_")
+    headless, gui = sumo_command(run), sumo_command(replace(run, gui=True))
+    assert Path(headless[0]).name == "sumo" and Path(gui[0]).name == "sumo-gui"
+    assert gui[1 : len(headless)] == headless[1:]
+    assert headless[headless.index("--seed") : headless.index("--seed") + 2] == ["--seed", "4"]
+    assert "--step-method.ballistic" in headless and "--start" in gui
