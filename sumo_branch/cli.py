@@ -4,6 +4,7 @@
 
     sumo-branch run SCENARIO [--planner NAME] [--seed N] [--gui] [--out DIR] [--json]
                              [--no-interaction] [--fixed-probabilities] [-- SUMO_ARGS...]
+    sumo-branch plan SCENARIO [--planner NAME] [--at T] [--json] [--plot FILE]
     sumo-branch scenarios            # list shipped scenarios and planners
     sumo-branch check SCENARIO...    # validate scenario files
     sumo-branch networks [--check] [NAME...]   # rebuild networks/ with netconvert
@@ -52,6 +53,18 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--gui", action="store_true", help="run sumo-gui (TraCI) instead of libsumo")
     run.add_argument("--out", type=Path, help="write trajectories, summary and SUMO outputs here")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    plan = commands.add_parser(
+        "plan",
+        help="one planning cycle at time T (simulates to T first)",
+        description="Simulate SCENARIO in closed loop up to --at T, then show that cycle's plan.",
+    )
+    plan.add_argument("scenario", help="shipped scenario name or path to a .toml")
+    _planner_options(plan)
+    plan.add_argument("--at", type=float, default=0.0, help="time of the cycle [s] (default 0)")
+    plan.add_argument("--seed", type=int, help="episode seed")
+    plan.add_argument("--json", action="store_true", help="print the Plan as one JSON object")
+    plan.add_argument("--plot", type=Path, help="draw the cycle (PNG also writes a PDF)")
 
     commands.add_parser("scenarios", help="list shipped scenarios and planners")
 
@@ -138,6 +151,48 @@ def _cmd_run(args: argparse.Namespace, sumo_args: list[str]) -> int:
     return 0
 
 
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from .planners import make_planner
+    from .scenario import load_scenario
+    from .single_cycle import plan_at
+
+    scenario = load_scenario(args.scenario, **_overrides(args))
+    planner = make_planner(scenario.settings.planner.name, scenario)
+    try:
+        cycle = plan_at(scenario, planner, args.at, seed=args.seed)
+    except ValueError as err:
+        print(f"sumo-branch: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    plan = cycle.plan
+    if args.plot is not None:
+        from .figures import plan_figure, save_figure
+
+        title = f"{scenario.name}, {planner.name}, t = {cycle.observation.t_s:.1f} s"
+        written = save_figure(plan_figure(plan, title), args.plot)
+        if not args.json:
+            print("wrote " + ", ".join(str(p) for p in written))
+    if args.json:
+        document = {
+            "scenario": scenario.name,
+            "planner": planner.name,
+            "t": cycle.observation.t_s,
+            **plan.to_dict(),
+        }
+        print(json.dumps(document, allow_nan=False))
+    elif args.plot is None:
+        print(
+            f"{scenario.name} {planner.name} t={cycle.observation.t_s:.1f} s: "
+            f"u0 {plan.u0_mps2:+.3f} m/s^2, status {plan.status}, cost {plan.cost:.3f}, "
+            f"solve {plan.solve_ms:.2f} ms"
+        )
+        for branch in plan.branches:
+            print(
+                f"  {branch.policy:<6} P={branch.probability:.3f} AV {branch.order:<6} "
+                f"v_end {branch.av.v_mps[-1]:.2f} m/s"
+            )
+    return 0
+
+
 def _cmd_scenarios() -> int:
     from .planners import planner_names
     from .scenario import load_scenario, shipped_scenarios
@@ -180,6 +235,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _cmd_run(args, sumo_args)
+        if args.command == "plan":
+            return _cmd_plan(args)
         if args.command == "scenarios":
             return _cmd_scenarios()
         if args.command == "check":

@@ -208,6 +208,8 @@ class TrafficLightDecision(_Settings):
         p_red: probability that the light is red when the AV reaches ``s_br``.
         s_br_m: path length along the AV's route at which it sees the light [m].
         red_duration_s: a red light turns green this long after it was revealed [s].
+        assumed_p_red: the red probability the planners assume (``None``: ``p_red``);
+            the paper's Branch MPC assumes 0.5 whatever the true probability.
     """
 
     kind: Literal["traffic_light"]
@@ -215,6 +217,7 @@ class TrafficLightDecision(_Settings):
     p_red: Probability
     s_br_m: NonNegativeFloat
     red_duration_s: PositiveFloat = 10.0
+    assumed_p_red: Probability | None = None
 
 
 Decision = Annotated[
