@@ -71,6 +71,10 @@ def _parser() -> argparse.ArgumentParser:
     check = commands.add_parser("check", help="validate scenario files")
     check.add_argument("scenarios", nargs="+", help="names or paths")
 
+    from . import study_cli
+
+    study_cli.add_commands(commands)
+
     networks = commands.add_parser("networks", help="rebuild networks/ with netconvert")
     networks.add_argument("--check", action="store_true", help="compare, do not write")
     networks.add_argument("names", nargs="*", help="networks (default: all)")
@@ -237,6 +241,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args, sumo_args)
         if args.command == "plan":
             return _cmd_plan(args)
+        from . import study_cli
+
+        if args.command in study_cli.COMMANDS:
+            return study_cli.run(args)
         if args.command == "scenarios":
             return _cmd_scenarios()
         if args.command == "check":
