@@ -65,16 +65,27 @@ class HumanAgent:
         self.event: BranchEvent | None = None
         self._resumed = False
 
+    @property
+    def predetermined_policy(self) -> str | None:
+        """The policy the HV will take, where the draw alone fixes it (merge driver type).
+
+        ``None`` at the intersection, where the decision also depends on the AV's state
+        at ``s_br``. Only the Prescient planner is shown this (``Observation.oracle_branch``).
+        """
+        decision = self.scenario.settings.decision
+        if not isinstance(decision, DriverTypeDecision):
+            return None
+        return pick_by_probability(
+            [t.name for t in decision.types],
+            [t.probability for t in decision.types],
+            self.u_decision,
+        )
+
     def _decide(self, t_s: float, xi_h: float, v_h: float, xi_a: float, v_a: float) -> None:
         decision = self.scenario.settings.decision
         policies = {p.name: p for p in self.scenario.human_policies}
         if isinstance(decision, DriverTypeDecision):
-            name = pick_by_probability(
-                [t.name for t in decision.types],
-                [t.probability for t in decision.types],
-                self.u_decision,
-            )
-            self.event = BranchEvent(t_s, name)
+            self.event = BranchEvent(t_s, self.predetermined_policy)  # type: ignore[arg-type]
         elif isinstance(decision, CrossingDecision):
             probability = self.crossing_probability(xi_h, v_h, xi_a, v_a)
             name = "cross" if self.u_decision < probability else "stop"

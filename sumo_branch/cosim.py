@@ -185,6 +185,7 @@ class _Loop:
         self.sumo_collisions: set[str] = set()
         self.red_light_violation = False
         self.cost = 0.0
+        self.weights = settings.planner.weights.weights()
 
     # -- the loop ---------------------------------------------------------------------
     def run(self, sim: SumoSession, duration_s: float) -> None:
@@ -246,7 +247,7 @@ class _Loop:
                     u_applied,
                     u_prev,
                     self.ego.v_ref_mps,
-                    self.scenario.settings.planner.weights.weights(),
+                    self.weights,
                     self.dt,
                 )
             )
@@ -286,15 +287,7 @@ class _Loop:
                 branched, t_branch = True, event.t_s
                 if t >= event.t_s + self.scenario.settings.planner.dt_obs_s - 1e-9:
                     branch = event.policy
-            if self.scenario.kind == "driver_type":
-                from .agents import pick_by_probability
-
-                decision = self.scenario.settings.decision
-                oracle = pick_by_probability(
-                    [o.name for o in decision.types],  # type: ignore[union-attr]
-                    [o.probability for o in decision.types],  # type: ignore[union-attr]
-                    self.human_agent.u_decision,
-                )
+            oracle = self.human_agent.predetermined_policy
         if self.light is not None:
             oracle = self.light.truth
             if self.light.event is not None:
