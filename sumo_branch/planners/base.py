@@ -196,3 +196,4 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
 def _load_builtin() -> None:
     # Importing the modules registers their planners.
     from . import idm  # noqa: F401
+    from .mpc import variants  # noqa: F401

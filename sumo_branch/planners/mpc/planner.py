@@ -1,0 +1,609 @@
+"""Tree MPC planners: Branch, Robust, Prescient and Contingency as configurations of one builder.
+
+Every planning cycle the planner
+
+1. builds the :class:`~sumo_branch.tree.ScenarioTree` of the cycle from the observation
+   (phase, branching step, observation window, probabilities);
+2. fills the parameters of the problems built once in the constructor (one
+   :class:`~.problem.TreeProblem` per order combination) and solves every combination
+   that matters (once the branch is known, only the realised branch's order varies),
+   each warm-started from its own previous solution shifted by the elapsed time (or from
+   the best one's when it has none);
+3. keeps the feasible combination with the lowest objective and returns it as a
+   :class:`~sumo_branch.planners.base.Plan`; when every combination fails, a safe
+   fallback: the previous plan shifted by one period if it was feasible, else the
+   comfortable braking ``-ego.comfort_brake_mps2``. ``plan()`` never raises.
+
+The variants differ only in how they fill the tree (:class:`TreeMpcConfig`):
+
+- Branch (paper): root + children tied for ``dt_obs``, probabilities fixed or from the
+  decision model;
+- Robust: one AV trajectory for every branch (tied over the whole horizon until the
+  branch is known; at the light this is "red until ``s_br``");
+- Prescient: the realised branch from the start (``observation.oracle_branch``),
+  probability 1; where the episode does not fix it in advance (the intersection's
+  decision depends on the AV), it behaves like Branch until the branch is known;
+- Contingency: the nominal branch (most probable; green at the light) carries the cost,
+  the contingency branches a weight of ``contingency_weight`` (only their constraints
+  matter; the tiny weight keeps their free inputs determined).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...agents import HumanAgent
+from ...scenario import CrossingDecision, DriverTypeDecision, Scenario, TrafficLightDecision
+from ...tree import (
+    Phase,
+    ScenarioTree,
+    branching_step,
+    observation_steps,
+    predict_before,
+    steps_left,
+)
+from ..base import BranchPlan, Observation, Plan, Trajectory
+from .problem import (
+    AHEAD,
+    BEHIND,
+    NlpResult,
+    Orders,
+    Prediction,
+    ProblemSpec,
+    TreeProblem,
+    tree_problem,
+)
+from .solver import SolverSettings
+
+#: Order-aware initial guess: fractions of the AV's acceleration / comfortable braking.
+GUESS_ACCEL_FRACTION = 0.8
+GUESS_BRAKE_FRACTION = 0.6
+#: HV state used when the HV is not observed (left the network) [m], [m/s].
+_ABSENT_HV = (-1.0e3, 0.0)
+
+
+@dataclass(frozen=True)
+class TreeMpcConfig:
+    """How a planner fills the tree.
+
+    Attributes:
+        name: registry name.
+        tie_all: tie every branch's AV inputs over the whole horizon until the branch is
+            known (Robust MPC).
+        prescient: use ``observation.oracle_branch`` as the known branch (Prescient MPC).
+        contingency_weight: if set, the nominal (most probable) branch gets weight 1 and
+            the others this weight (Contingency MPC).
+    """
+
+    name: str
+    tie_all: bool = False
+    prescient: bool = False
+    contingency_weight: float | None = None
+
+
+@dataclass(frozen=True)
+class _Cycle:
+    """The data of one planning cycle shared by every order combination."""
+
+    tree: ScenarioTree
+    values: dict[str, Any]
+    combinations: list[Orders]
+    human_present: bool
+
+
+class TreeMpcPlanner:
+    """A tree MPC planner (see the module docstring).
+
+    Args:
+        scenario: the scenario (network geometry, vehicles, weights, planner settings).
+        config: the variant.
+        interaction: interaction-aware HV prediction (default
+            ``scenario.settings.planner.interaction``).
+        fixed_probabilities: fixed branch probabilities at the intersection instead of
+            the decision model (default ``scenario.settings.planner.fixed_probabilities``).
+        solver_settings: Ipopt settings.
+        combinations: the order combinations to enumerate (default: all ``2^J``); a
+            restriction for analysis and tests.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: TreeMpcConfig,
+        *,
+        interaction: bool | None = None,
+        fixed_probabilities: bool | None = None,
+        solver_settings: SolverSettings | None = None,
+        combinations: Sequence[Orders] | None = None,
+    ) -> None:
+        planner = scenario.settings.planner
+        self.scenario = scenario
+        self.config = config
+        self.name = config.name
+        self.interaction = planner.interaction if interaction is None else interaction
+        self.fixed_probabilities = (
+            planner.fixed_probabilities if fixed_probabilities is None else fixed_probabilities
+        )
+        self.period_s = planner.period_s
+        self.dt_s = planner.dt_s
+        self.spec = ProblemSpec.from_scenario(scenario, self.interaction)
+        every = self.spec.order_combinations()
+        chosen = every if combinations is None else [tuple(c) for c in combinations]
+        unknown = [c for c in chosen if c not in every]
+        if unknown or not chosen:
+            raise ValueError(f"order combinations {unknown or chosen} not among {every}")
+        self.combinations: list[Orders] = chosen
+        self.problems: dict[Orders, TreeProblem] = {
+            orders: tree_problem(self.spec, orders, solver_settings) for orders in chosen
+        }
+        self._index = {name: j for j, name in enumerate(self.spec.branches)}
+        self._agent = HumanAgent(scenario, 0.0) if scenario.kind == "crossing" else None
+        self._warm: dict[Orders, tuple[float, np.ndarray]] = {}
+        self._failed: set[Orders] = set()
+        self._last_plan: Plan | None = None
+        self._pre_branch: Observation | None = None
+        self._frozen_p: np.ndarray | None = None
+
+    # -- the interface ----------------------------------------------------------------
+    def plan(self, observation: Observation) -> Plan:
+        """One planning cycle; never raises (failures give a fallback plan)."""
+        start = time.perf_counter()
+        try:
+            plan = self._plan(observation, start)
+        except Exception as err:  # the loop must go on: report, fall back
+            reason = f"error: {type(err).__name__}: {err}".splitlines()[0]
+            plan = self._fallback(observation, reason, start, {"error": reason})
+        self._last_plan = plan
+        if not observation.human_branched:
+            self._pre_branch = observation
+        return plan
+
+    # -- one cycle --------------------------------------------------------------------
+    def _plan(self, observation: Observation, start: float) -> Plan:
+        cycle = self._cycle(observation, self._branching_estimate(observation))
+        best, tried = self._solve_all(observation, cycle)
+        if (
+            best is not None
+            and self.scenario.kind == "traffic_light"
+            and cycle.tree.phase is Phase.BEFORE
+        ):
+            # The light branches when the AV reaches s_br, which depends on the plan:
+            # re-solve once if the plan moves the branching step.
+            orders, _result, prediction = best
+            k_plan = self._light_step(prediction.xi_a[:, cycle.tree.anchor])
+            if k_plan != cycle.tree.k_branch:
+                moved = self._cycle(observation, k_plan)
+                again, tried_again = self._solve_all(observation, moved)
+                tried += tried_again
+                if again is not None:
+                    best, cycle = again, moved
+        info: dict[str, Any] = {
+            "phase": cycle.tree.phase.value,
+            "k_branch": cycle.tree.k_branch,
+            "k_known": cycle.tree.k_known,
+            "combinations": tried,
+            "iterations": int(sum(c["iterations"] for c in tried)),
+        }
+        if best is None:
+            statuses = Counter(c["status"] for c in tried)
+            reason = statuses.most_common(1)[0][0] if statuses else "no combination solved"
+            return self._fallback(observation, reason, start, info)
+        orders, result, prediction = best
+        info["orders"] = list(orders)
+        info["p_model"] = [float(p) for p in prediction.p_model]
+        return self._to_plan(observation, cycle, orders, result, prediction, start, info)
+
+    def _solve_all(
+        self, observation: Observation, cycle: _Cycle
+    ) -> tuple[tuple[Orders, NlpResult, Prediction] | None, list[dict[str, Any]]]:
+        best: tuple[Orders, NlpResult, Prediction] | None = None
+        tried: list[dict[str, Any]] = []
+        for orders in cycle.combinations:
+            problem = self.problems[orders]
+            p = problem.pack_parameters(cycle.values)
+            result, attempts, iterations, elapsed = None, 0, 0, 0.0
+            for w in self._guesses(orders, problem, observation, cycle.tree.k_known):
+                result = problem.solve(p, problem.rollout(w, p))
+                attempts += 1
+                iterations += result.iterations
+                elapsed += result.solve_ms
+                if result.success:
+                    break
+            assert result is not None
+            tried.append(
+                {
+                    "orders": list(orders),
+                    "status": result.status,
+                    "cost": float(result.f) if result.success else None,
+                    "iterations": iterations,
+                    "attempts": attempts,
+                    "solve_ms": elapsed,
+                }
+            )
+            if not result.success:
+                self._warm.pop(orders, None)
+                self._failed.add(orders)
+                continue
+            self._failed.discard(orders)
+            self._warm[orders] = (observation.t_s, result.x)
+            if best is None or result.f < best[1].f:
+                best = (orders, result, problem.predict(result.x, p))
+        return best, tried
+
+    def _guesses(
+        self, orders: Orders, problem: TreeProblem, observation: Observation, k_known: int
+    ) -> Iterator[np.ndarray]:
+        """Free-input guesses ``W`` to try in turn until one solves.
+
+        The interaction switch (the HV follows only once the AV is ahead) and the
+        ``fmax``/``fmin`` safety forms give Ipopt no gradient towards "ahead" while the
+        AV is behind, whereas from ahead it can always back off. So: this combination's
+        previous solution shifted (if it solved last cycle), then a guess that
+        accelerates through the shared steps and realises each branch's order after
+        them; on a combination's first cycle also one whose shared steps follow the
+        anchor branch's order. A combination that failed last cycle gets one attempt.
+        """
+        warm = self._warm_inputs(orders, problem, observation.t_s)
+        if warm is not None:
+            yield warm
+        yield self._order_inputs(orders, k_known, shared=AHEAD)
+        if warm is None and orders not in self._failed:
+            yield self._order_inputs(orders, k_known, shared=None)
+
+    def _warm_inputs(self, orders: Orders, problem: TreeProblem, t_s: float) -> np.ndarray | None:
+        """This combination's previous free inputs, shifted by the elapsed steps."""
+        source = self._warm.get(orders)
+        if source is None:
+            return None
+        t_prev, x_prev = source
+        shift = max(0, round((t_s - t_prev) / self.dt_s))
+        if shift >= self.spec.n_steps:
+            return None
+        w_prev = problem.free_inputs(x_prev)
+        return np.vstack([w_prev[shift:], np.repeat(w_prev[-1:], shift, axis=0)])
+
+    def _order_inputs(self, orders: Orders, k_known: int, shared: str | None) -> np.ndarray:
+        """A guess realising the orders: accelerate (ahead) or brake (behind, red).
+
+        Args:
+            orders: the combination.
+            k_known: the shared (tied) steps are ``k < k_known``.
+            shared: order the shared steps realise (``None``: the anchor branch's).
+        """
+        n, n_br = self.spec.n_steps, self.spec.n_branches
+        accel = GUESS_ACCEL_FRACTION * self.spec.accel_max_mps2
+        brake = -GUESS_BRAKE_FRACTION * self.scenario.settings.ego.comfort_brake_mps2
+        w = np.zeros((n, n_br))
+        first = slice(0, n // 2)
+        for j, order in enumerate(orders):
+            if order == AHEAD:
+                w[first, j] = accel
+            elif order == BEHIND or self.spec.branches[j] == "red":
+                w[first, j] = brake
+        if shared == AHEAD:
+            w[:k_known, :] = accel
+        return w
+
+    # -- the tree of a cycle ----------------------------------------------------------
+    def _cycle(self, observation: Observation, k_branch: int) -> _Cycle:
+        spec = self.spec
+        names = spec.branches
+        n = spec.n_steps
+        human_present = (not spec.has_human) or observation.human is not None
+        realised = self._realised(observation)
+        if realised is not None:
+            tree = ScenarioTree.known(
+                names, n, realised, k_branch=0 if observation.human_branched else k_branch
+            )
+        else:
+            probability, from_model = self._probabilities(observation, k_branch)
+            if not observation.human_branched:
+                n_obs = self._n_obs()
+                tree = ScenarioTree.before(
+                    names,
+                    n,
+                    k_branch,
+                    n_obs,
+                    probability,
+                    from_model=from_model,
+                    tie_all=self.config.tie_all,
+                )
+            else:
+                t_branch = (
+                    observation.t_s if observation.t_branch_s is None else observation.t_branch_s
+                )
+                dt_obs = self.scenario.settings.planner.dt_obs_s
+                n_left = steps_left(t_branch + dt_obs - observation.t_s, self.dt_s)
+                tree = ScenarioTree.observing(
+                    names,
+                    n,
+                    n_left,
+                    probability,
+                    from_model=from_model,
+                    tie_all=self.config.tie_all,
+                )
+        values = self._values(observation, tree, human_present)
+        return _Cycle(tree, values, self._combinations(tree, human_present), human_present)
+
+    def _realised(self, observation: Observation) -> int | None:
+        """Index of the branch known this cycle (``None``: not known)."""
+        name = observation.branch
+        if name is None and self.config.prescient:
+            name = observation.oracle_branch
+        if self.scenario.kind == "traffic_light":
+            if observation.branch is not None and observation.light_red is False:
+                name = "green"  # a red light that has turned green
+            if observation.ego.xi_m >= 0.0 and name is not None:
+                name = "green"  # past the line: the light no longer constrains
+        if name is None:
+            return None
+        if name not in self._index:
+            raise ValueError(f"observed branch '{name}' is not one of {list(self._index)}")
+        return self._index[name]
+
+    def _n_obs(self) -> int:
+        if self.scenario.kind == "traffic_light":
+            return 0  # the light's colour is seen at s_br, without delay
+        return observation_steps(self.scenario.settings.planner.dt_obs_s, self.dt_s)
+
+    def _branching_estimate(self, observation: Observation) -> int:
+        """Steps until the branching (``0`` once branched, ``> N``: beyond the horizon)."""
+        if observation.human_branched:
+            return 0
+        n = self.spec.n_steps
+        if self.scenario.kind == "traffic_light":
+            return self._light_step(self._previous_av_positions(observation))
+        if observation.human is None:
+            return n + 1
+        xi_h, _ = self._hv_before(observation)
+        return branching_step(xi_h, self._xi_branch_h())
+
+    def _hv_before(self, observation: Observation) -> tuple[np.ndarray, np.ndarray]:
+        human = observation.human
+        assert human is not None and self.scenario.human_policy_before is not None
+        assert self.spec.driver is not None
+        return predict_before(
+            self.scenario.human_policy_before,
+            self.spec.driver,
+            human.xi_m,
+            human.v_mps,
+            self.spec.n_steps,
+            self.dt_s,
+        )
+
+    def _xi_branch_h(self) -> float:
+        human = self.scenario.settings.human
+        assert human is not None and self.scenario.human_conflict is not None
+        return human.s_br_m - self.scenario.human_conflict.s_conflict_m
+
+    def _light_step(self, xi_a: np.ndarray) -> int:
+        """The AV's branching step on predicted positions ``xi_a`` (it sees the light)."""
+        decision = self.scenario.settings.decision
+        assert isinstance(decision, TrafficLightDecision)
+        xi_br = decision.s_br_m - self.scenario.ego_conflict.s_conflict_m
+        return branching_step(xi_a, xi_br)
+
+    def _previous_av_positions(self, observation: Observation) -> np.ndarray:
+        """The AV's positions on this cycle's grid from the last plan, else constant speed."""
+        n = self.spec.n_steps
+        t = observation.t_s + self.dt_s * np.arange(n + 1)
+        ego = observation.ego
+        previous = self._last_plan
+        if previous is None or previous.fallback or not previous.branches:
+            return ego.xi_m + ego.v_mps * (t - observation.t_s)
+        av = previous.branches[0].av
+        xi = np.interp(t, av.t_s, av.xi_m)
+        beyond = t > av.t_s[-1]
+        xi[beyond] = av.xi_m[-1] + av.v_mps[-1] * (t[beyond] - av.t_s[-1])
+        return xi - xi[0] + ego.xi_m
+
+    # -- probabilities ----------------------------------------------------------------
+    def _base_probabilities(
+        self, observation: Observation, k_branch: int
+    ) -> tuple[np.ndarray, bool]:
+        decision = self.scenario.settings.decision
+        if isinstance(decision, DriverTypeDecision):
+            by_name = {t.name: t.probability for t in decision.types}
+            return np.array([by_name[b] for b in self.spec.branches]), False
+        if isinstance(decision, TrafficLightDecision):
+            # ``assumed_p_red`` (what the planner believes, if the scenario sets it) may
+            # differ from the light's true ``p_red``; read defensively until it exists.
+            assumed = getattr(decision, "assumed_p_red", None)
+            p_red = float(decision.p_red if assumed is None else assumed)
+            return np.array([1.0 - p_red, p_red]), False
+        assert isinstance(decision, CrossingDecision)
+        if self.fixed_probabilities:
+            fixed = decision.fixed_probabilities
+            return np.array([fixed[b] for b in self.spec.branches]), False
+        if observation.human_branched:
+            # The HV decided between the last cycles: its probability is a number now,
+            # evaluated on the last states before the decision.
+            if self._frozen_p is None:
+                self._frozen_p = self._crossing_numbers(self._pre_branch or observation)
+            return self._frozen_p, False
+        self._frozen_p = None
+        return self._crossing_numbers_predicted(observation, k_branch), True
+
+    def _probabilities(self, observation: Observation, k_branch: int) -> tuple[np.ndarray, bool]:
+        probability, from_model = self._base_probabilities(observation, k_branch)
+        weight = self.config.contingency_weight
+        if weight is None:
+            return probability, from_model
+        if self.scenario.kind == "traffic_light":
+            nominal = self._index["green"]
+        else:
+            nominal = int(np.argmax(probability))
+        weights = np.full(self.spec.n_branches, weight)
+        weights[nominal] = 1.0
+        return weights, False
+
+    def _crossing_numbers(self, observation: Observation) -> np.ndarray:
+        if observation.human is None or self._agent is None:
+            return np.full(self.spec.n_branches, 1.0 / self.spec.n_branches)
+        p = self._agent.crossing_probability(
+            observation.human.xi_m,
+            observation.human.v_mps,
+            observation.ego.xi_m,
+            observation.ego.v_mps,
+        )
+        return self._cross_stop(p)
+
+    def _crossing_numbers_predicted(self, observation: Observation, k_branch: int) -> np.ndarray:
+        """``P_cross`` on the predicted states at the branching step (guess / Contingency)."""
+        if observation.human is None or self._agent is None:
+            return np.full(self.spec.n_branches, 1.0 / self.spec.n_branches)
+        xi_h, v_h = self._hv_before(observation)
+        xi_a = self._previous_av_positions(observation)
+        k = min(k_branch, self.spec.n_steps)
+        v_a = observation.ego.v_mps
+        previous = self._last_plan
+        if previous is not None and previous.branches and not previous.fallback:
+            av = previous.branches[0].av
+            v_a = float(np.interp(observation.t_s + k * self.dt_s, av.t_s, av.v_mps))
+        p = self._agent.crossing_probability(float(xi_h[k]), float(v_h[k]), float(xi_a[k]), v_a)
+        return self._cross_stop(p)
+
+    def _cross_stop(self, p_cross: float) -> np.ndarray:
+        out = np.zeros(self.spec.n_branches)
+        out[self._index["cross"]] = p_cross
+        out[self._index["stop"]] = 1.0 - p_cross
+        return out
+
+    # -- parameters and combinations --------------------------------------------------
+    def _values(
+        self, observation: Observation, tree: ScenarioTree, human_present: bool
+    ) -> dict[str, Any]:
+        ego = observation.ego
+        settings = self.scenario.settings
+        relax = (~tree.active).astype(float)
+        if not human_present:
+            relax[:] = 1.0
+        values: dict[str, Any] = {
+            "x0_a": [ego.xi_m, ego.v_mps],
+            "u_prev": observation.ego_u_prev_mps2,
+            "v_ref": settings.ego.v_ref_mps,
+            "hv_before": tree.hv_before.astype(float),
+            "tied": tree.tied.astype(float),
+            "anchor": tree.anchor_onehot(),
+            "relax": relax,
+            "p_fixed": tree.probability,
+            "from_model": float(tree.from_model),
+            "branch_onehot": tree.onehot_branch_state(),
+        }
+        if self.spec.has_human:
+            human = observation.human
+            values["x0_h"] = list(_ABSENT_HV) if human is None else [human.xi_m, human.v_mps]
+            policies = self.scenario.human_policies
+            values["v_ref_h"] = [p.v_ref_mps for p in policies]
+            values["xi_stop_h"] = [p.xi_stop_m for p in policies]
+            assert settings.human is not None
+            values["v_ref_before"] = settings.human.v_ref_before_mps
+        return values
+
+    def _combinations(self, tree: ScenarioTree, human_present: bool) -> list[Orders]:
+        """The order combinations worth solving this cycle.
+
+        Once the branch is known (or without an HV) the relaxed branches' orders do not
+        matter: one combination per order of the realised branch is enough.
+        """
+        if not self.spec.has_human:
+            return list(self.combinations)
+        if not human_present:
+            return [self.combinations[0]]
+        if tree.realised is None:
+            return list(self.combinations)
+        by_order: dict[str, Orders] = {}
+        for combination in sorted(self.combinations, key=lambda c: c.count(BEHIND), reverse=True):
+            by_order.setdefault(combination[tree.realised], combination)
+        return [c for c in self.combinations if c in by_order.values()]
+
+    # -- results ----------------------------------------------------------------------
+    def _to_plan(
+        self,
+        observation: Observation,
+        cycle: _Cycle,
+        orders: Orders,
+        result: NlpResult,
+        prediction: Prediction,
+        start: float,
+        info: dict[str, Any],
+    ) -> Plan:
+        n = self.spec.n_steps
+        t = observation.t_s + self.dt_s * np.arange(n + 1)
+        branches = []
+        for j, name in enumerate(self.spec.branches):
+            av = Trajectory(t, prediction.xi_a[:, j], prediction.v_a[:, j], prediction.u[:, j])
+            hv = None
+            if self.spec.has_human and cycle.human_present:
+                hv = Trajectory(
+                    t, prediction.xi_h[:, j], prediction.v_h[:, j], prediction.u_h[:, j]
+                )
+            branches.append(BranchPlan(name, float(prediction.probability[j]), orders[j], av, hv))
+        info["expected_cost"] = prediction.expected_cost
+        info["branch_costs"] = [float(c) for c in prediction.branch_cost]
+        return Plan(
+            u0_mps2=float(prediction.u[0, cycle.tree.anchor]),
+            status="ok",
+            solve_ms=(time.perf_counter() - start) * 1e3,
+            cost=float(result.f),
+            branches=tuple(branches),
+            fallback=False,
+            info=info,
+        )
+
+    def _fallback(
+        self, observation: Observation, reason: str, start: float, info: dict[str, Any]
+    ) -> Plan:
+        """The previous plan shifted by one period if it was feasible, else comfort braking."""
+        previous = self._last_plan
+        branches: tuple[BranchPlan, ...] = ()
+        u0 = None
+        if previous is not None and not previous.fallback and previous.branches:
+            branch = self._fallback_branch(observation, previous)
+            shift = int(np.searchsorted(branch.av.t_s, observation.t_s - 1e-9))
+            if shift < len(branch.av.u_mps2):
+                u0 = float(branch.av.u_mps2[shift])
+                branches = (_shifted(branch, shift),)
+                info["fallback"] = f"previous plan shifted by {shift} step(s)"
+        if u0 is None:
+            brake = self.scenario.settings.ego.comfort_brake_mps2
+            u0 = -brake if observation.ego.v_mps > 0.0 else 0.0
+            info["fallback"] = "comfortable braking"
+        return Plan(
+            u0_mps2=u0,
+            status=f"fallback: {reason}",
+            solve_ms=(time.perf_counter() - start) * 1e3,
+            cost=float("nan"),
+            branches=branches,
+            fallback=True,
+            info=info,
+        )
+
+    def _fallback_branch(self, observation: Observation, previous: Plan) -> BranchPlan:
+        if observation.branch is not None:
+            for branch in previous.branches:
+                if branch.policy == observation.branch:
+                    return branch
+        return max(previous.branches, key=lambda b: b.probability)
+
+
+def _shifted(branch: BranchPlan, shift: int) -> BranchPlan:
+    def cut(trajectory: Trajectory | None) -> Trajectory | None:
+        if trajectory is None:
+            return None
+        return Trajectory(
+            trajectory.t_s[shift:],
+            trajectory.xi_m[shift:],
+            trajectory.v_mps[shift:],
+            trajectory.u_mps2[shift:],
+        )
+
+    av = cut(branch.av)
+    assert av is not None
+    return BranchPlan(branch.policy, branch.probability, branch.order, av, cut(branch.hv))
