@@ -163,3 +163,14 @@ def test_stage_cost_by_hand() -> None:
     w = CostWeights(q_v=1.0, r_u=2.0, r_j=0.5)
     # dt 0.2: 0.2 * (1*(10-12)^2 + 2*1^2 + 0.5*((1-0)/0.2)^2) = 0.2 * (4 + 2 + 12.5)
     assert stage_cost(10.0, 1.0, 0.0, 12.0, w, 0.2) == pytest.approx(3.7)
+
+
+def test_symbolic_sigmoid_stays_finite_far_out() -> None:
+    x = ca.SX.sym("x")
+    from sumo_branch.models.sym import sigmoid
+
+    f = ca.Function("s", [x], [sigmoid(x), ca.gradient(sigmoid(x), x)])
+    for value, expected in ((-2000.0, 0.0), (2000.0, 1.0), (0.3, sigmoid(0.3))):
+        out, slope = (float(v) for v in f(value))
+        assert out == pytest.approx(expected, abs=1e-12)
+        assert math.isfinite(slope)

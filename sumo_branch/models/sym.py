@@ -48,9 +48,13 @@ def exp(x: Scalar) -> Scalar:
 
 
 def sigmoid(x: Scalar) -> Scalar:
-    """Logistic function ``1 / (1 + exp(-x))``, numerically safe on floats."""
+    """Logistic function ``1 / (1 + exp(-x))``, numerically safe on floats and symbols.
+
+    On symbols it is written ``(1 + tanh(x / 2)) / 2`` (the same function), whose value
+    and derivatives stay finite for any ``x``; ``exp`` overflows for far-away vehicles.
+    """
     if is_symbolic(x):
-        return 1.0 / (1.0 + ca.exp(-x))
+        return 0.5 * (1.0 + ca.tanh(0.5 * x))
     xf = float(x)
     if xf >= 0.0:
         return 1.0 / (1.0 + math.exp(-xf))

@@ -59,7 +59,7 @@ import casadi as ca
 import numpy as np
 
 from ...models.cost import CostWeights, stage_cost
-from ...models.decision import DecisionParams, ct_cross, ct_stop, p_cross_from_times
+from ...models.decision import DecisionParams, p_cross
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
 from ...scenario import CrossingDecision, Scenario
@@ -70,8 +70,6 @@ RELAX_M = 1.0e4
 #: Safety constraints hold with this margin, above Ipopt's constraint tolerance, so a
 #: plan on a boundary never reads as a (zero-depth) overlap in the metrics [m].
 SAFETY_MARGIN_M = 0.01
-#: |argument| beyond which the decision model's sigmoids count as saturated.
-_SIGMOID_SATURATION = 30.0
 #: Weight pulling a tied free input onto the shared one [1/(m/s^2)^2].
 TIE_REGULARISATION = 1.0e-6
 
@@ -512,18 +510,9 @@ class TreeProblem:
         assert spec.decision is not None
         params = spec.decision
         xi_a, v_a, xi_h, v_h = ca.vertsplit(state)
-        # The arguments of p_cross (as in HumanAgent.crossing_probability); each critical
-        # time clipped where its sigmoid has saturated (|slope * CT| = 30: 1e-13 from 0 or
-        # 1), since exp overflows on symbols for far-away, standing vehicles (NaN
-        # derivatives) and the value does not change.
-        critical_cross = ct_cross(
-            -xi_a, v_a, spec.human_zone_m + spec.human_length_m - xi_h, v_h, params
-        )
-        critical_stop = ct_stop(-xi_h, v_h, params)
-        crossing = p_cross_from_times(
-            _saturate(critical_cross, params.a_per_s),
-            _saturate(critical_stop, params.b_per_s),
-            params,
+        # The arguments of p_cross as in HumanAgent.crossing_probability.
+        crossing = p_cross(
+            -xi_a, v_a, -xi_h, spec.human_zone_m + spec.human_length_m - xi_h, v_h, params
         )
         index = {name: j for j, name in enumerate(spec.branches)}
         out = ca.SX.zeros(spec.n_branches, 1)
@@ -610,14 +599,6 @@ class TreeProblem:
     def free_inputs(self, x: np.ndarray) -> np.ndarray:
         """The ``W`` block of a primal point, ``(N, J)``."""
         return self.variables.unpack(x)["W"]
-
-
-def _saturate(critical_time_s: Any, slope_per_s: float) -> Any:
-    """Clip a critical time where ``sigmoid(slope * CT)`` is saturated (``|.| = 30``)."""
-    if slope_per_s == 0.0:
-        return critical_time_s
-    limit_s = _SIGMOID_SATURATION / abs(slope_per_s)
-    return ca.fmin(ca.fmax(critical_time_s, -limit_s), limit_s)
 
 
 def _position(xi: Any, v: Any, u: Any, tau_s: float) -> Any:
