@@ -16,6 +16,9 @@ from .models.decision import p_cross
 from .models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from .scenario import CrossingDecision, DriverTypeDecision, Scenario, TrafficLightDecision
 
+_CRAWL_MPS = 0.1
+"""Speed below which a vehicle counts as standing when comparing arrival times [m/s]."""
+
 
 def pick_by_probability(names: list[str], probabilities: list[float], u: float) -> str:
     """Inverse-CDF choice: the name whose cumulative probability interval holds ``u``."""
@@ -49,8 +52,8 @@ class HumanAgent:
     ``s_br`` it switches policy: merge — the driver type drawn from the scenario's
     probabilities; intersection — cross with probability ``P_cross`` evaluated on the
     AV's actual state at that step, else stop (and go on once the AV has left the
-    conflict zone). After the switch a ``follow`` policy reacts to the AV whenever the
-    AV is ahead.
+    conflict zone). After the switch a ``follow`` policy reacts to the AV when the AV is
+    the vehicle ahead (see :meth:`_av_leads`).
     """
 
     def __init__(self, scenario: Scenario, u_decision: float) -> None:
@@ -127,12 +130,27 @@ class HumanAgent:
             assert isinstance(decision, CrossingDecision)
             self.policy = HumanPolicy("go", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps)
             self._resumed = True
-        av_ahead = xi_a is not None and av_xi > xi_h
+        av_ahead = xi_a is not None and self._av_leads(xi_h, v_h, av_xi, v_a)
         return float(
             policy_acceleration(
                 self.policy, self.params, xi_h, v_h, av_xi, v_a, dt_s, av_ahead=av_ahead
             )
         )
+
+    @staticmethod
+    def _av_leads(xi_h: float, v_h: float, xi_a: float, v_a: float) -> bool:
+        """Whether the HV treats the AV as the vehicle ahead.
+
+        The AV must be ahead along the shared coordinate, and either already on the
+        shared lane (``xi_a >= 0``) or on its way to reach the merge point first at the
+        current speeds: a driver does not stop for a car waiting on the ramp that it
+        will pass anyway.
+        """
+        if xi_a <= xi_h:
+            return False
+        if xi_a >= 0.0:
+            return True
+        return -xi_a / max(v_a, _CRAWL_MPS) < max(-xi_h, 0.0) / max(v_h, _CRAWL_MPS)
 
     def _av_cleared(self, xi_a: float) -> bool:
         zone = self.scenario.ego_conflict.zone_length_m

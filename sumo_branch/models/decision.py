@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 from .sym import Scalar, fmax, fmin, if_else, sigmoid, smooth_positive, sqrt
 
+_SQRT_EPS = 1e-10  # [m^2/s^2]
+
 
 @dataclass(frozen=True)
 class DecisionParams:
@@ -66,7 +68,9 @@ def time_to_cover(
     d = fmax(distance_m, 0.0)
     v = fmin(fmax(v_mps, 0.0), v_limit_mps)
     d_accel = (v_limit_mps * v_limit_mps - v * v) / (2.0 * accel_mps2)
-    t_accelerating = (sqrt(v * v + 2.0 * accel_mps2 * d) - v) / accel_mps2
+    # The tiny constant keeps the derivative finite at v = d = 0 (CasADi evaluates both
+    # sides of the if_else); it changes the time by < 1e-5 s.
+    t_accelerating = (sqrt(v * v + 2.0 * accel_mps2 * d + _SQRT_EPS) - v) / accel_mps2
     t_to_limit = (v_limit_mps - v) / accel_mps2 + (d - d_accel) / v_limit_mps
     return if_else(d <= d_accel, t_accelerating, t_to_limit)
 
