@@ -20,6 +20,9 @@ from tests.conftest import ScriptedPlanner
 
 pytestmark = pytest.mark.sumo
 
+LOOP = {"planner.name": "idm"}
+"""These tests are about the loop, not the planner: the fast IDM baseline drives."""
+
 SUMMARY_FIELDS = {
     "scenario", "planner", "seed", "hv_decision", "collision", "red_light_violation",
     "min_gap_m", "closed_loop_cost", "travel_time_s", "max_decel_mps2", "solve_ms",
@@ -29,7 +32,7 @@ SUMMARY_FIELDS = {
 
 @pytest.mark.parametrize("name", ["merge", "intersection", "traffic_light"])
 def test_episode_per_scenario_is_safe_and_complete(name: str) -> None:
-    scenario = load_scenario(name)
+    scenario = load_scenario(name, **LOOP)
     for seed in range(4):
         summary = run_episode(scenario, seed=seed).summary
         assert set(summary) >= SUMMARY_FIELDS
@@ -93,7 +96,7 @@ def test_hv_policy_is_observed_dt_obs_after_branching() -> None:
 
 
 def test_same_seed_same_episode_bit_for_bit() -> None:
-    scenario = load_scenario("intersection")
+    scenario = load_scenario("intersection", **LOOP)
     first = run_episode(scenario, seed=5)
     second = run_episode(scenario, seed=5)
     columns = [c for c in first.records.columns if c != "solve_ms"]
@@ -106,7 +109,7 @@ def test_same_seed_same_episode_bit_for_bit() -> None:
 
 def test_crossing_frequency_matches_p_cross_in_sumo() -> None:
     """Over many seeds, the HV crosses as often as P_cross (on the real AV state) says."""
-    scenario = load_scenario("intersection")
+    scenario = load_scenario("intersection", **LOOP)
     decisions, probabilities = [], []
     for seed in range(80):
         summary = run_episode(scenario, seed=seed).summary
@@ -135,7 +138,9 @@ def test_crossing_frequency_matches_p_cross_over_many_draws() -> None:
 
 
 def test_cli_run_json_writes_outputs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    status = main(["run", "merge", "--seed", "2", "--json", "--out", str(tmp_path)])
+    status = main(
+        ["run", "merge", "--planner", "idm", "--seed", "2", "--json", "--out", str(tmp_path)]
+    )
     assert status == 0
     out = capsys.readouterr().out
     summary = json.loads(out)  # exactly one JSON object on stdout
@@ -159,7 +164,7 @@ def test_cli_passes_sumo_options_through(capsys: pytest.CaptureFixture) -> None:
 
 
 def test_background_traffic_runs_on_sumo_models(tmp_path: Path) -> None:
-    scenario = load_scenario("merge_traffic")
+    scenario = load_scenario("merge_traffic", **LOOP)
     summary = run_episode(scenario, seed=0, out_dir=tmp_path).summary
     tripinfo = Path(summary["outputs"]["tripinfo"]).read_text()
     assert tripinfo.count('id="main_road.') >= 3
