@@ -13,3 +13,12 @@ Layout (one role per module):
 from __future__ import annotations
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> object:
+    """Lazy re-exports, so ``import sumo_branch`` stays light (no pandas, no CasADi)."""
+    if name == "load_study":
+        from .study import load_study
+
+        return load_study
+    raise AttributeError(f"module 'sumo_branch' has no attribute {name!r}")

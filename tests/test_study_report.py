@@ -1,0 +1,87 @@
+"""Aggregates of study tables on hand-made rows (no simulation): confidence intervals,
+counts, grouping per variant and grid point."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sumo_branch.study import StudyResults
+from sumo_branch.study.report import aggregate, format_report, mean_ci, t_quantile_975
+from sumo_branch.study.tables import normalise_dtypes
+
+
+@pytest.mark.parametrize(
+    ("dof", "quantile"), [(1, 12.706), (9, 2.262), (30, 2.042), (40, 2.021), (120, 1.980)]
+)
+def test_t_quantiles(dof: int, quantile: float) -> None:
+    assert t_quantile_975(dof) == pytest.approx(quantile, abs=1.5e-3)
+
+
+def test_mean_ci_by_hand() -> None:
+    mean, half, n = mean_ci([1.0, 2.0, 3.0, 4.0, float("nan")])
+    assert (mean, n) == (2.5, 4)
+    assert half == pytest.approx(3.182 * math.sqrt(5.0 / 3.0) / 2.0, rel=1e-4)
+    assert math.isnan(mean_ci([5.0])[1]) and mean_ci([])[2] == 0
+
+
+def _results() -> StudyResults:
+    rows = []
+    for variant in ("branch", "robust"):
+        for p_red in (0.0, 1.0):
+            for seed in range(3):
+                failed = variant == "robust" and p_red == 1.0 and seed == 2
+                rows.append(
+                    {
+                        "episode_id": f"x-{variant}-{p_red}-{seed}",
+                        "study": "hand",
+                        "scenario": "traffic_light",
+                        "variant": variant,
+                        "planner": variant,
+                        "interaction": True,
+                        "fixed_probabilities": False,
+                        "grid_index": int(p_red),
+                        "decision.p_red": p_red,
+                        "seed": seed,
+                        "status": "failed" if failed else "ok",
+                        "error": "boom" if failed else None,
+                        "closed_loop_cost": None if failed else 10.0 * seed + p_red,
+                        "travel_time_s": None if failed else 12.0,
+                        "min_gap_m": None,
+                        "collision": None if failed else seed == 1,
+                        "red_light_violation": None if failed else False,
+                        "solver_failures": None if failed else seed,
+                        "solve_ms_median": None if failed else 1.0 + seed,
+                        "solve_ms_p95": None if failed else 2.0 + seed,
+                    }
+                )
+    table = normalise_dtypes(pd.DataFrame(rows))
+    meta = {"study": "hand", "grid_keys": ["decision.p_red"]}
+    return StudyResults(Path("."), meta, table, pd.DataFrame())
+
+
+def test_aggregate_per_variant_and_grid_point() -> None:
+    table = aggregate(_results())
+    assert list(zip(table["variant"], table["decision.p_red"], strict=True)) == [
+        ("branch", 0.0), ("branch", 1.0), ("robust", 0.0), ("robust", 1.0),
+    ]  # fmt: skip
+    last = table.iloc[3]
+    assert (last["episodes"], last["failed_episodes"], last["closed_loop_cost_n"]) == (3, 1, 2)
+    assert last["closed_loop_cost_mean"] == pytest.approx(6.0)
+    assert last["closed_loop_cost_ci95"] == pytest.approx(12.706 * math.sqrt(50.0) / math.sqrt(2))
+    first = table.iloc[0]
+    assert (first["collisions"], first["solver_failures"]) == (1, 3)
+    assert first["solve_ms_median"] == 2.0
+    assert first["solve_ms_p95"] == pytest.approx(3.9)
+    assert math.isnan(first["min_gap_m_mean"])
+
+
+def test_format_report_lists_every_group() -> None:
+    text = format_report(_results())
+    assert text.splitlines()[0].startswith("study hand: 12 episodes (1 failed)")
+    rows = [line for line in text.splitlines() if line.startswith("traffic_light")]
+    assert len(rows) == 4
+    assert "10.00 ± " in rows[0]
