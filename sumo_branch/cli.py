@@ -15,10 +15,12 @@ Every error ends as one line on stderr and a non-zero exit status.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -138,6 +140,26 @@ def _format_summary(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def _stdout_to_stderr(active: bool) -> Iterator[None]:
+    """Send everything written to stdout (also by C code: SUMO, Ipopt) to stderr.
+
+    With ``--json`` stdout must hold exactly one JSON object, whatever a library prints.
+    """
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def _cmd_run(args: argparse.Namespace, sumo_args: list[str]) -> int:
     from .cosim import run_episode
     from .planners import make_planner
@@ -145,9 +167,10 @@ def _cmd_run(args: argparse.Namespace, sumo_args: list[str]) -> int:
 
     scenario = load_scenario(args.scenario, **_overrides(args))
     planner = make_planner(scenario.settings.planner.name, scenario)
-    result = run_episode(
-        scenario, planner, seed=args.seed, out_dir=args.out, gui=args.gui, sumo_args=sumo_args
-    )
+    with _stdout_to_stderr(args.json):
+        result = run_episode(
+            scenario, planner, seed=args.seed, out_dir=args.out, gui=args.gui, sumo_args=sumo_args
+        )
     if args.json:
         print(json.dumps(result.summary, allow_nan=False))
     else:
@@ -163,7 +186,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, **_overrides(args))
     planner = make_planner(scenario.settings.planner.name, scenario)
     try:
-        cycle = plan_at(scenario, planner, args.at, seed=args.seed)
+        with _stdout_to_stderr(args.json):
+            cycle = plan_at(scenario, planner, args.at, seed=args.seed)
     except ValueError as err:
         print(f"sumo-branch: {err}", file=sys.stderr)
         return EXIT_USAGE

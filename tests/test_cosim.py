@@ -180,3 +180,26 @@ def test_gui_switch_builds_the_same_command_for_sumo_gui(tmp_path: Path) -> None
     assert gui[1 : len(headless)] == headless[1:]
     assert headless[headless.index("--seed") : headless.index("--seed") + 2] == ["--seed", "4"]
     assert "--step-method.ballistic" in headless and "--start" in gui
+
+
+def test_run_json_stdout_holds_only_the_json(capfd: pytest.CaptureFixture) -> None:
+    """Whatever C code prints to fd 1 during the run (Ipopt, SUMO) goes to stderr."""
+    import os
+
+    from sumo_branch.planners.base import Plan, register_planner
+
+    class Noisy:
+        name = "noisy"
+
+        def plan(self, observation: object) -> Plan:
+            os.write(1, b"banner from a C library\n")
+            return Plan(u0_mps2=0.0)
+
+    try:
+        register_planner("noisy", "test planner that prints")(lambda scenario: Noisy())
+    except ValueError:
+        pass  # registered by an earlier run in this process
+    assert main(["run", "traffic_light", "--planner", "noisy", "--json"]) == 0
+    captured = capfd.readouterr()
+    assert json.loads(captured.out)["planner"] == "noisy"
+    assert "banner from a C library" in captured.err
