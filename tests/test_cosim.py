@@ -3,6 +3,7 @@ determinism, outputs, and the HV's decision sampling."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from dataclasses import replace
@@ -195,10 +196,8 @@ def test_run_json_stdout_holds_only_the_json(capfd: pytest.CaptureFixture) -> No
             os.write(1, b"banner from a C library\n")
             return Plan(u0_mps2=0.0)
 
-    try:
+    with contextlib.suppress(ValueError):  # registered by an earlier run in this process
         register_planner("noisy", "test planner that prints")(lambda scenario: Noisy())
-    except ValueError:
-        pass  # registered by an earlier run in this process
     assert main(["run", "traffic_light", "--planner", "noisy", "--json"]) == 0
     captured = capfd.readouterr()
     assert json.loads(captured.out)["planner"] == "noisy"
