@@ -60,7 +60,8 @@ def test_every_planner_is_safe_over_many_seeds(
         assert not s["red_light_violation"], label
         assert s["unhandled_failures"] == 0, label
         assert s["fallbacks"] <= 0.05 * s["planning_cycles"], (label, s["fallbacks"])
-        assert s["travel_time_s"] is not None, f"{label}: the AV never got through"
+        if s["hv_decision"] != "red":  # a red light may hold the AV past the episode's end
+            assert s["travel_time_s"] is not None, f"{label}: the AV never got through"
     if SEEDS >= 30:  # the rarest outcome has p > 0.15: 30 seeds all alike has p < 0.01
         decisions = {s["hv_decision"] for s in summaries}
         assert len(decisions) > 1, f"{scenario_name}: all {SEEDS} seeds drew {decisions}"
