@@ -73,9 +73,10 @@ def _parser() -> argparse.ArgumentParser:
     check = commands.add_parser("check", help="validate scenario files")
     check.add_argument("scenarios", nargs="+", help="names or paths")
 
-    from . import study_cli
+    from . import bench_cli, study_cli
 
     study_cli.add_commands(commands)
+    bench_cli.add_commands(commands)
 
     networks = commands.add_parser("networks", help="rebuild networks/ with netconvert")
     networks.add_argument("--check", action="store_true", help="compare, do not write")
@@ -265,10 +266,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args, sumo_args)
         if args.command == "plan":
             return _cmd_plan(args)
-        from . import study_cli
+        from . import bench_cli, study_cli
 
         if args.command in study_cli.COMMANDS:
             return study_cli.run(args)
+        if args.command in bench_cli.COMMANDS:
+            return bench_cli.run(args)
         if args.command == "scenarios":
             return _cmd_scenarios()
         if args.command == "check":

@@ -444,3 +444,130 @@ def test_without_an_observed_hv_the_av_drives_freely(scenario_name: str) -> None
         assert len(plan.info["combinations"]) == 1
         assert all(b.hv is None for b in plan.branches)
         assert plan.u0_mps2 > 0.0  # back towards v_ref
+
+
+# -- the fast route: pruning, bounds, one-branch reduction, SQP vs Ipopt -----------------
+def _relaxations_of(planner: TreeMpcPlanner, obs: Observation):
+    from sumo_branch.planners.mpc.pruning import OrderRelaxations
+
+    cycle = planner._cycle(obs, planner._branching_estimate(obs))
+    return cycle, OrderRelaxations(planner.spec, cycle.values, 1e-4)
+
+
+@pytest.mark.parametrize("scenario_name", ["merge", "intersection", "traffic_light"])
+def test_relaxed_bounds_are_the_safety_rows_solved_for_the_av(scenario_name: str) -> None:
+    """``lower <= xi_A <= upper`` iff the row holds (an HV that does not react)."""
+    from sumo_branch.planners.mpc.problem import SAFETY_MARGIN_M, order_constraint
+    from sumo_branch.planners.mpc.pruning import _position_bounds
+
+    scenario = load_scenario(scenario_name)
+    spec = TreeMpcPlanner(scenario, CONFIGS["branch"]).spec
+    rng = np.random.default_rng(1)
+    tol = 1e-4
+    orders = ("none",) if scenario_name == "traffic_light" else ("ahead", "behind")
+    for order in orders:
+        for branch in spec.branches:
+            xi_a = rng.uniform(-40.0, 40.0, 400)
+            xi_h = rng.uniform(-40.0, 40.0, 400)
+            lower, upper = _position_bounds(spec, order, branch, xi_h, tol, SAFETY_MARGIN_M)
+            for a, h, lo, hi in zip(xi_a, xi_h, lower, upper, strict=True):
+                row = order_constraint(spec, order, branch, a, h)
+                holds = True if row is None else row + SAFETY_MARGIN_M <= tol
+                assert holds == (lo <= a <= hi), (order, branch, a, h, lo, hi)
+
+
+def test_extreme_profiles_bound_every_admissible_trajectory(merge: Scenario) -> None:
+    planner = TreeMpcPlanner(merge, CONFIGS["branch"])
+    obs = merge_before_branching(merge)
+    _cycle, relaxations = _relaxations_of(planner, obs)
+    spec = planner.spec
+    taus = spec.dt_s * np.arange(1, spec.substeps + 1) / spec.substeps
+    greedy, braking = relaxations.greedy.positions(taus), relaxations.braking.positions(taus)
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        xi, v = obs.ego.xi_m, obs.ego.v_mps
+        for k in range(spec.n_steps):
+            u = rng.uniform(-spec.brake_max_mps2, spec.accel_max_mps2)
+            u = min(max(u, -v / spec.dt_s), (spec.v_max_mps - v) / spec.dt_s)
+            at = xi + v * taus + 0.5 * u * taus**2
+            assert (at <= greedy[k] + 1e-9).all() and (at >= braking[k] - 1e-9).all()
+            xi, v = step(xi, v, u, spec.dt_s)
+
+
+@pytest.mark.parametrize("scenario_name", ["merge", "intersection"])
+def test_pruning_and_bounds_never_drop_a_better_combination(scenario_name: str) -> None:
+    """A pruned combination does not solve alone; a bounded one solves no better."""
+    from sumo_branch.planners.mpc.problem import AHEAD
+    from sumo_branch.planners.mpc.solver import IPOPT, SQP
+
+    scenario = load_scenario(scenario_name)
+    if scenario_name == "merge":
+        obs = merge_before_branching(scenario)
+    else:
+        obs = intersection_start(scenario)
+    planner = TreeMpcPlanner(scenario, CONFIGS["branch"])
+    plan = planner.plan(obs)
+    cycle = planner.last_cycle
+    statuses = [entry["status"].split(":")[0] for entry in plan.info["combinations"]]
+    assert "pruned" in statuses or "bounded" in statuses
+    for entry in plan.info["combinations"]:
+        orders = tuple(entry["orders"])
+        if entry["status"].startswith("pruned"):  # no solver finds a feasible point
+            problem = planner.problem(orders)
+            for shared in (AHEAD, None):
+                w = planner.order_guess(orders, cycle.tree.k_known, shared)
+                for method in (SQP, IPOPT):
+                    result = problem.solve(cycle.p, problem.rollout(w, cycle.p), method)
+                    assert not result.success, (orders, method, result.status)
+        elif entry["status"].startswith("bounded"):  # alone: no incumbent, no bound
+            bound = float(entry["status"].split()[1])
+            alone = TreeMpcPlanner(scenario, CONFIGS["branch"], combinations=[orders])
+            result = alone.plan(obs)
+            if not result.fallback:
+                assert result.cost >= bound - 1e-6 * max(1.0, abs(bound)), orders
+                assert result.cost >= plan.cost - 1e-6 * max(1.0, abs(plan.cost)), orders
+
+
+def test_sqp_and_ipopt_routes_give_the_same_plans(merge: Scenario, intersection: Scenario) -> None:
+    from sumo_branch.planners.mpc.solver import SolverSettings
+
+    cases = [
+        (merge, merge_before_branching(merge)),
+        (intersection, intersection_start(intersection)),
+        (load_scenario("traffic_light"), light_before_branching(load_scenario("traffic_light"))),
+    ]
+    for scenario, obs in cases:
+        fast = TreeMpcPlanner(scenario, CONFIGS["branch"]).plan(obs)
+        robust = TreeMpcPlanner(
+            scenario, CONFIGS["branch"], solver_settings=SolverSettings(method="ipopt")
+        ).plan(obs)
+        assert fast.info["orders"] == robust.info["orders"]
+        assert fast.u0_mps2 == pytest.approx(robust.u0_mps2, abs=1e-4)
+        assert fast.cost == pytest.approx(robust.cost, rel=1e-6)
+
+
+def test_known_branch_reduction_equals_the_whole_tree(merge: Scenario) -> None:
+    """The one-branch problem of the realised branch, expanded, solves the whole tree."""
+    from sumo_branch.planners.mpc.solver import IPOPT
+
+    xi_h = _xi_br_human(merge) + 10.0
+    obs = Observation(
+        t_s=5.0,
+        ego=VehicleState(xi_h - 6.0, 12.0),
+        ego_u_prev_mps2=0.0,
+        human=VehicleState(xi_h, 12.0),
+        human_branched=True,
+        t_branch_s=4.0,
+        branch="keep",
+    )
+    planner = TreeMpcPlanner(merge, CONFIGS["branch"])
+    plan = planner.plan(obs)
+    cycle = planner.last_cycle
+    orders = tuple(plan.info["orders"])
+    full = planner.problem(orders)
+    u = np.column_stack([b.av.u_mps2 for b in plan.branches])
+    result = full.solve(cycle.p, full.rollout(u, cycle.p), IPOPT)
+    assert result.success
+    assert result.f == pytest.approx(plan.cost, rel=1e-6)
+    solved_u0 = full.predict(result.x, cycle.p).u[0, cycle.tree.anchor]
+    assert solved_u0 == pytest.approx(plan.u0_mps2, abs=1e-4)

@@ -1,8 +1,10 @@
 """Tree MPC planners (Branch, Robust, Prescient, Contingency) over one problem builder.
 
-- :mod:`.problem` — the NLP of one order combination, built once with CasADi/Ipopt;
-- :mod:`.solver` — Ipopt options and the result type;
-- :mod:`.planner` — the planner: tree of the cycle, order enumeration, fallback;
+- :mod:`.problem` — the NLP of one order combination, stage-structured, built once;
+- :mod:`.solver` — the solvers (SQP with HPIPM, Ipopt), their settings, the result type;
+- :mod:`.pruning` — relaxations that prove an order combination infeasible;
+- :mod:`.bounds` — lower bounds that prove a combination no better than one solved;
+- :mod:`.planner` — the planner: tree of the cycle, order selection, warm starts, fallback;
 - :mod:`.variants` — the four configurations, registered by name.
 """
 

@@ -5,14 +5,28 @@ Every planning cycle the planner
 1. builds the :class:`~sumo_branch.tree.ScenarioTree` of the cycle from the observation
    (phase, branching step, observation window, probabilities);
 2. fills the parameters of the problems built once in the constructor (one
-   :class:`~.problem.TreeProblem` per order combination) and solves every combination
-   that matters (once the branch is known, only the realised branch's order varies),
-   each warm-started from its own previous solution shifted by the elapsed time (or from
-   the best one's when it has none);
-3. keeps the feasible combination with the lowest objective and returns it as a
+   :class:`~.problem.TreeProblem` per order combination, and per branch and order the
+   one-branch problem used once the branch is known) and selects the order combination
+   without solving all ``2^J`` of them, soundly: a combination that provably cannot be
+   feasible (:mod:`.pruning`) or whose lower bound is no better than a combination
+   already solved (:mod:`.bounds`) is not solved. Last cycle's best combination is
+   solved first, then the others cheapest-last-cycle first; once the branch is known,
+   only the realised branch's order varies and it is solved as that branch's one-branch
+   problem (the other branches carry neither cost nor constraints), then expanded to the
+   whole tree by a rollout;
+3. solves each contender by SQP with a Gauss-Newton Hessian and HPIPM (:mod:`.solver`),
+   warm-started from its own previous solution shifted by the elapsed time, then from
+   order-aware guesses, and falls back to Ipopt when SQP fails from every guess (with
+   decision-model probabilities Ipopt is the first choice: see :meth:`TreeMpcPlanner._attempts`);
+   every solution is checked against the constraints;
+4. keeps the feasible combination with the lowest objective and returns it as a
    :class:`~sumo_branch.planners.base.Plan`; when every combination fails, a safe
    fallback: the previous plan shifted by one period if it was feasible, else the
    comfortable braking ``-ego.comfort_brake_mps2``. ``plan()`` never raises.
+
+``Plan.info["combinations"]`` lists every combination of the cycle with what happened to
+it: solved (status, cost, iterations, attempts, time, solver), ``pruned: <reason>`` or
+``bounded: <bound> >= <best cost>``.
 
 The variants differ only in how they fill the tree (:class:`TreeMpcConfig`):
 
@@ -36,6 +50,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from ...agents import HumanAgent
@@ -49,6 +64,7 @@ from ...tree import (
     steps_left,
 )
 from ..base import BranchPlan, Observation, Plan, Trajectory
+from .bounds import CombinationBounds
 from .problem import (
     AHEAD,
     BEHIND,
@@ -59,11 +75,14 @@ from .problem import (
     TreeProblem,
     tree_problem,
 )
-from .solver import SolverSettings
+from .pruning import OrderRelaxations
+from .solver import IPOPT, SQP, SQP_QUICK, SolverSettings
 
 #: Order-aware initial guess: fractions of the AV's acceleration / comfortable braking.
 GUESS_ACCEL_FRACTION = 0.8
 GUESS_BRAKE_FRACTION = 0.6
+#: Acceleration added to a shifted solution for a second warm start [m/s^2].
+WARM_NUDGE_MPS2 = 0.2
 #: HV state used when the HV is not observed (left the network) [m], [m/s].
 _ABSENT_HV = (-1.0e3, 0.0)
 
@@ -88,13 +107,22 @@ class TreeMpcConfig:
 
 
 @dataclass(frozen=True)
-class _Cycle:
-    """The data of one planning cycle shared by every order combination."""
+class Cycle:
+    """The data of one planning cycle shared by every order combination.
+
+    Attributes:
+        tree: the cycle's scenario tree.
+        values: the named parameter values of the tree problems.
+        combinations: the order combinations that matter this cycle.
+        human_present: the HV is observed.
+        p: the packed parameter vector.
+    """
 
     tree: ScenarioTree
     values: dict[str, Any]
     combinations: list[Orders]
     human_present: bool
+    p: ca.DM
 
 
 class TreeMpcPlanner:
@@ -139,21 +167,45 @@ class TreeMpcPlanner:
         if unknown or not chosen:
             raise ValueError(f"order combinations {unknown or chosen} not among {every}")
         self.combinations: list[Orders] = chosen
-        self.problems: dict[Orders, TreeProblem] = {
-            orders: tree_problem(self.spec, orders, solver_settings) for orders in chosen
-        }
+        self.solver_settings = solver_settings or SolverSettings()
         self._index = {name: j for j, name in enumerate(self.spec.branches)}
         self._agent = HumanAgent(scenario, 0.0) if scenario.kind == "crossing" else None
         self._warm: dict[Orders, tuple[float, np.ndarray]] = {}
         self._failed: set[Orders] = set()
+        self._best_orders: Orders | None = None
+        self._costs: dict[Orders, float] = {}
+        self._ipopt_failed: set[Orders] = set()
         self._last_plan: Plan | None = None
         self._pre_branch: Observation | None = None
         self._frozen_p: np.ndarray | None = None
+        #: The tree and parameter values of the last cycle (for analysis and benchmarks).
+        self.last_cycle: Cycle | None = None
+        self._build()
+
+    def _build(self) -> None:
+        """Build every problem a cycle may need (shared per process), and its solvers.
+
+        So the first cycle of each phase does not pay for the construction.
+        """
+        methods = (SQP, SQP_QUICK, IPOPT) if self.solver_settings.method == SQP else (IPOPT,)
+        problems = [self.problem(orders) for orders in self.combinations]
+        if self.spec.has_human:
+            for j in range(self.spec.n_branches):
+                for order in {c[j] for c in self.combinations}:
+                    problems.append(self._reduced(tuple(order for _ in self.spec.branches), j))
+        else:
+            problems += [
+                self._reduced(self.combinations[0], j) for j in range(self.spec.n_branches)
+            ]
+        for problem in problems:
+            for method in methods:
+                problem.solver(method)
 
     # -- the interface ----------------------------------------------------------------
     def plan(self, observation: Observation) -> Plan:
         """One planning cycle; never raises (failures give a fallback plan)."""
         start = time.perf_counter()
+        self.last_cycle = None
         try:
             plan = self._plan(observation, start)
         except Exception as err:  # the loop must go on: report, fall back
@@ -183,6 +235,7 @@ class TreeMpcPlanner:
                 tried += tried_again
                 if again is not None:
                     best, cycle = again, moved
+        self.last_cycle = cycle
         info: dict[str, Any] = {
             "phase": cycle.tree.phase.value,
             "k_branch": cycle.tree.k_branch,
@@ -199,74 +252,191 @@ class TreeMpcPlanner:
         info["p_model"] = [float(p) for p in prediction.p_model]
         return self._to_plan(observation, cycle, orders, result, prediction, start, info)
 
+    # -- for analysis and benchmarks ----------------------------------------------------
+    def warm_solutions(self) -> dict[Orders, tuple[float, np.ndarray]]:
+        """Per combination solved in its latest cycle: ``(time [s], applied inputs (N, J))``."""
+        return dict(self._warm)
+
+    def order_guess(self, orders: Orders, k_known: int, shared: str | None) -> np.ndarray:
+        """The order-aware initial guess ``W`` of a combination (see :meth:`_guesses`)."""
+        return self._order_inputs(orders, k_known, shared)
+
+    def adopt_history(self, other: TreeMpcPlanner) -> None:
+        """Take over the state another planner's trees depend on (its last plan, the
+        observation before the branching, the frozen probabilities)."""
+        self._last_plan = other._last_plan
+        self._pre_branch = other._pre_branch
+        self._frozen_p = other._frozen_p
+
+    def problem(self, orders: Orders) -> TreeProblem:
+        """The tree problem of a combination (built on first use, shared per process)."""
+        return tree_problem(self.spec, orders, self.solver_settings)
+
+    def _reduced(self, orders: Orders, realised: int) -> TreeProblem:
+        """The one-branch problem of the realised branch's order in ``orders``."""
+        return tree_problem(self.spec.single(realised), (orders[realised],), self.solver_settings)
+
     def _solve_all(
-        self, observation: Observation, cycle: _Cycle
+        self, observation: Observation, cycle: Cycle
     ) -> tuple[tuple[Orders, NlpResult, Prediction] | None, list[dict[str, Any]]]:
+        """Solve the combinations that can win; keep the cheapest feasible one.
+
+        A combination is not solved when it is provably infeasible or when a lower bound
+        on its cost is no better than a combination already solved (:mod:`.pruning`,
+        :mod:`.bounds`): last cycle's best combination is solved first, then the others
+        in increasing order of their bounds. Once the branch is known, the other
+        branches carry neither cost nor constraints and are tied to it: the combination
+        is solved as the realised branch's one-branch problem and expanded to the whole
+        tree by a rollout.
+        """
         best: tuple[Orders, NlpResult, Prediction] | None = None
-        tried: list[dict[str, Any]] = []
+        entries: dict[Orders, dict[str, Any]] = {}
+        relaxations = OrderRelaxations(
+            self.spec, cycle.values, self.solver_settings.feasibility_tol
+        )
+        contenders = []
         for orders in cycle.combinations:
-            problem = self.problems[orders]
-            p = problem.pack_parameters(cycle.values)
-            result, attempts, iterations, elapsed = None, 0, 0, 0.0
-            for w in self._guesses(orders, problem, observation, cycle.tree.k_known):
-                result = problem.solve(p, problem.rollout(w, p))
-                attempts += 1
-                iterations += result.iterations
-                elapsed += result.solve_ms
-                if result.success:
-                    break
-            assert result is not None
-            tried.append(
-                {
-                    "orders": list(orders),
-                    "status": result.status,
-                    "cost": float(result.f) if result.success else None,
-                    "iterations": iterations,
-                    "attempts": attempts,
-                    "solve_ms": elapsed,
-                }
-            )
-            if not result.success:
+            reason = relaxations.infeasible(orders)
+            if reason is None:
+                contenders.append(orders)
+                continue
+            entries[orders] = _entry(orders, f"pruned: {reason}", None, 0, 0, 0.0, "none")
+            self._warm.pop(orders, None)
+        bound = CombinationBounds(self.spec, cycle.tree, cycle.values, relaxations)
+        queue = list(contenders)
+        if self._best_orders in queue:
+            queue.remove(self._best_orders)
+            queue = [self._best_orders, *sorted(queue, key=self._last_cost)]
+        elif len(queue) > 1:
+            queue.sort(key=bound.of)
+        for orders in queue:
+            if best is not None and bound.exceeds(orders, best[1].f):
+                status = f"bounded: {bound.value(orders):.6g} >= {best[1].f:.6g}"
+                entries[orders] = _entry(orders, status, None, 0, 0, 0.0, "none")
+                continue
+            result, prediction, entry = self._solve_combination(orders, observation, cycle)
+            entries[orders] = entry
+            if result is None or not result.success:
                 self._warm.pop(orders, None)
                 self._failed.add(orders)
+                self._costs.pop(orders, None)
                 continue
+            assert prediction is not None
             self._failed.discard(orders)
-            self._warm[orders] = (observation.t_s, result.x)
+            self._warm[orders] = (observation.t_s, prediction.u)
+            self._costs[orders] = float(result.f)
             if best is None or result.f < best[1].f:
-                best = (orders, result, problem.predict(result.x, p))
-        return best, tried
+                best = (orders, result, prediction)
+        self._best_orders = None if best is None else best[0]
+        return best, [entries[orders] for orders in cycle.combinations]
 
-    def _guesses(
-        self, orders: Orders, problem: TreeProblem, observation: Observation, k_known: int
-    ) -> Iterator[np.ndarray]:
-        """Free-input guesses ``W`` to try in turn until one solves.
+    def _last_cost(self, orders: Orders) -> float:
+        """The combination's cost when it was last solved (``inf``: never, or it failed)."""
+        return self._costs.get(orders, float("inf"))
+
+    def _solve_combination(
+        self, orders: Orders, observation: Observation, cycle: Cycle
+    ) -> tuple[NlpResult | None, Prediction | None, dict[str, Any]]:
+        """SQP from each guess in turn, then (if it never converged) Ipopt from each."""
+        realised = cycle.tree.realised
+        if realised is None:
+            problem, p, column = self.problem(orders), cycle.p, None
+        else:
+            problem = self._reduced(orders, realised)
+            p, column = (
+                ca.DM(problem.pack_parameters(_single_values(cycle.values, realised))),
+                realised,
+            )
+        guesses = list(self._guesses(orders, observation.t_s, cycle.tree.k_known))
+        plan = self._attempts(orders, guesses, cycle.tree.from_model)
+        result: NlpResult | None = None
+        attempts, iterations, elapsed = 0, 0, 0.0
+        for method, w in plan:
+            start = w if column is None else w[:, [column]]
+            result = problem.solve(p, problem.rollout(start, p), method)
+            attempts += 1
+            iterations += result.iterations
+            elapsed += result.solve_ms
+            if result.success:
+                break
+        assert result is not None
+        if result.method == IPOPT and not result.success:
+            self._ipopt_failed.add(orders)
+        entry = _entry(
+            orders,
+            result.status,
+            float(result.f) if result.success else None,
+            iterations,
+            attempts,
+            elapsed,
+            result.method,
+        )
+        if not result.success:
+            return result, None, entry
+        if column is None:
+            return result, problem.predict(result.x, p), entry
+        # the realised branch's inputs, applied in every (tied, inactive) branch
+        w_full = np.repeat(problem.free_inputs(result.x), self.spec.n_branches, axis=1)
+        full = self.problem(orders)
+        return result, full.predict(full.rollout(w_full, cycle.p), cycle.p), entry
+
+    def _attempts(
+        self, orders: Orders, guesses: list[np.ndarray], from_model: bool
+    ) -> list[tuple[str, np.ndarray]]:
+        """The (solver, guess) pairs to try in turn until one solves.
+
+        SQP from every guess, a short try from all but the last, then Ipopt (the robust
+        route) from the first — but not two cycles in a row
+        for a combination that even Ipopt could not solve (it rarely solves the next
+        cycle either; SQP still tries every cycle). With decision-model probabilities
+        ``P_cross`` couples the whole horizon: the Gauss-Newton SQP then converges only
+        linearly, Ipopt with its exact Hessian in a dozen iterations, so those cycles use
+        Ipopt from the first two guesses.
+        """
+        if self.solver_settings.method == IPOPT:
+            return [(IPOPT, w) for w in guesses]
+        if from_model:
+            return [(IPOPT, w) for w in guesses[:2]]
+        attempts = [(SQP_QUICK, w) for w in guesses[:-1]] + [(SQP, guesses[-1])]
+        if orders in self._ipopt_failed:
+            self._ipopt_failed.discard(orders)
+        else:
+            attempts.append((IPOPT, guesses[0]))
+        return attempts
+
+    def _guesses(self, orders: Orders, t_s: float, k_known: int) -> Iterator[np.ndarray]:
+        """Free-input guesses ``W`` (``(N, J)``) to try in turn until one solves.
 
         The interaction switch (the HV follows only once the AV is ahead) and the
-        ``fmax``/``fmin`` safety forms give Ipopt no gradient towards "ahead" while the
-        AV is behind, whereas from ahead it can always back off. So: this combination's
-        previous solution shifted (if it solved last cycle), then a guess that
-        accelerates through the shared steps and realises each branch's order after
-        them; on a combination's first cycle also one whose shared steps follow the
-        anchor branch's order. A combination that failed last cycle gets one attempt.
+        ``fmax``/``fmin`` safety forms give a solver no gradient towards "ahead" while
+        the AV is behind, whereas from ahead it can always back off. So: this
+        combination's previous solution shifted (if it solved last cycle), nudged forward
+        where a branch must be ahead (a shifted plan often sits exactly on such a kink,
+        where the linearisation is flat); then a guess that accelerates through the
+        shared steps and
+        realises each branch's order after them; on a combination's first cycle also one
+        whose shared steps follow the anchor branch's order. A combination that failed
+        last cycle gets one attempt.
         """
-        warm = self._warm_inputs(orders, problem, observation.t_s)
+        warm = self._warm_inputs(orders, t_s)
         if warm is not None:
+            if AHEAD in orders:
+                warm = np.minimum(warm + WARM_NUDGE_MPS2, self.spec.accel_max_mps2)
             yield warm
         yield self._order_inputs(orders, k_known, shared=AHEAD)
         if warm is None and orders not in self._failed:
             yield self._order_inputs(orders, k_known, shared=None)
 
-    def _warm_inputs(self, orders: Orders, problem: TreeProblem, t_s: float) -> np.ndarray | None:
-        """This combination's previous free inputs, shifted by the elapsed steps."""
+    def _warm_inputs(self, orders: Orders, t_s: float) -> np.ndarray | None:
+        """This combination's previous applied inputs, shifted by the elapsed steps."""
         source = self._warm.get(orders)
         if source is None:
             return None
-        t_prev, x_prev = source
+        t_prev, u_prev = source
         shift = max(0, round((t_s - t_prev) / self.dt_s))
         if shift >= self.spec.n_steps:
             return None
-        w_prev = problem.free_inputs(x_prev)
-        return np.vstack([w_prev[shift:], np.repeat(w_prev[-1:], shift, axis=0)])
+        return np.vstack([u_prev[shift:], np.repeat(u_prev[-1:], shift, axis=0)])
 
     def _order_inputs(self, orders: Orders, k_known: int, shared: str | None) -> np.ndarray:
         """A guess realising the orders: accelerate (ahead) or brake (behind, red).
@@ -291,7 +461,7 @@ class TreeMpcPlanner:
         return w
 
     # -- the tree of a cycle ----------------------------------------------------------
-    def _cycle(self, observation: Observation, k_branch: int) -> _Cycle:
+    def _cycle(self, observation: Observation, k_branch: int) -> Cycle:
         spec = self.spec
         names = spec.branches
         n = spec.n_steps
@@ -329,7 +499,9 @@ class TreeMpcPlanner:
                     tie_all=self.config.tie_all,
                 )
         values = self._values(observation, tree, human_present)
-        return _Cycle(tree, values, self._combinations(tree, human_present), human_present)
+        combinations = self._combinations(tree, human_present)
+        p = ca.DM(self.problem(combinations[0]).pack_parameters(values))
+        return Cycle(tree, values, combinations, human_present, p)
 
     def _realised(self, observation: Observation) -> int | None:
         """Index of the branch known this cycle (``None``: not known)."""
@@ -527,7 +699,7 @@ class TreeMpcPlanner:
     def _to_plan(
         self,
         observation: Observation,
-        cycle: _Cycle,
+        cycle: Cycle,
         orders: Orders,
         result: NlpResult,
         prediction: Prediction,
@@ -607,3 +779,38 @@ def _shifted(branch: BranchPlan, shift: int) -> BranchPlan:
     av = cut(branch.av)
     assert av is not None
     return BranchPlan(branch.policy, branch.probability, branch.order, av, cut(branch.hv))
+
+
+def _entry(
+    orders: Orders,
+    status: str,
+    cost: float | None,
+    iterations: int,
+    attempts: int,
+    solve_ms: float,
+    method: str,
+) -> dict[str, Any]:
+    """One combination's line in ``Plan.info["combinations"]``."""
+    return {
+        "orders": list(orders),
+        "status": status,
+        "cost": cost,
+        "iterations": iterations,
+        "attempts": attempts,
+        "solve_ms": solve_ms,
+        "method": method,
+    }
+
+
+def _single_values(values: dict[str, Any], branch: int) -> dict[str, Any]:
+    """The parameter values of the one-branch problem of ``branch`` (see ``_solve_all``)."""
+    out = dict(values)
+    for name in ("hv_before", "tied"):
+        out[name] = np.asarray(values[name], dtype=float)[:, [branch]]
+    out["tied"] = np.zeros_like(out["tied"])
+    out["anchor"] = [1.0]
+    out["from_model"] = 0.0
+    for name in ("relax", "p_fixed", "v_ref_h", "xi_stop_h"):
+        if name in values:
+            out[name] = [float(np.asarray(values[name], dtype=float).ravel()[branch])]
+    return out

@@ -1,30 +1,34 @@
-"""The tree NLP: one CasADi/Ipopt problem per order combination, built once and reused.
+"""The tree NLP: one CasADi problem per order combination, built once and reused.
 
-Decision variables, per branch ``j`` (``N`` prediction steps of ``dt``):
+Decision variables, stage by stage (``N`` prediction steps of ``dt``; stage ``k`` holds the
+inputs of step ``k`` and the states they lead to, the order HPIPM's Riccati recursion and
+every OCP solver expects: ``[W_0, X_1, W_1, X_2, ..., W_{N-1}, X_N]``):
 
-- ``W[k, j]``: the AV's free input [m/s^2], bounds ``[-brake_max, accel_max]``. The input
-  actually applied in branch ``j`` is ``u[k, j] = tied[k, j] W[k, anchor] + (1 - tied[k, j])
-  W[k, j]``, so the observation (non-anticipativity) constraints are a substitution with
-  the tree's masks as parameters, not equality rows that degenerate when switched off;
-  a tied free input is pulled to the anchor's by a ``1e-6`` weight so it stays determined;
-- ``XA, VA[k, j]``, ``k = 1..N``: the AV's states (multiple shooting with
-  :func:`~sumo_branch.models.vehicle.step`), ``0 <= v <= v_max``;
-- ``XH, VH[k, j]`` (with an HV): the HV's predicted states, constrained to the HV model
-  ``step(xi_h, v_h, u_h)`` with ``u_h = policy_acceleration(...)`` — ``pi_before`` where
-  ``hv_before[k, j]``, else ``pi^j`` — the function the simulator drives the HV with.
-  ``follow`` reacts to the AV (``av_ahead = xi_a >= xi_h``) only in the *ahead* order and
-  only for the interaction-aware model; the courtesy braking bound is inside the policy;
-- ``XB`` (intersection): the AV's and HV's states at the branching step, tied to the
-  trajectories by linear equalities, so ``P_cross`` depends on four variables (selected
-  from the whole horizon by a parametric one-hot, the Hessian of ``P_cross J_j`` would be
-  dense: 7x slower).
+- ``W[k, j]``: the AV's free input [m/s^2] of branch ``j``, bounds ``[-brake_max,
+  accel_max]``. The input actually applied in branch ``j`` is ``u[k, j] = tied[k, j]
+  W[k, anchor] + (1 - tied[k, j]) W[k, j]``, so the observation (non-anticipativity)
+  constraints are a substitution with the tree's masks as parameters, not equality rows
+  that degenerate when switched off; a tied free input is pulled to the anchor's by a
+  ``1e-6`` weight so it stays determined;
+- ``X[k]``, per branch: the AV's position and speed (``0 <= v <= v_max``), with an HV the
+  HV's predicted position and speed, and the input applied in the step before (for the
+  jerk term, so the objective's Hessian is stage-wise block-diagonal). The dynamics are
+  multiple-shooting rows ``X[k+1] - F(X[k], W[k]) = 0`` with
+  :func:`~sumo_branch.models.vehicle.step`; the HV's input is ``policy_acceleration(...)``
+  — ``pi_before`` where ``hv_before[k, j]``, else ``pi^j`` — the function the simulator
+  drives the HV with. ``follow`` reacts to the AV (``av_ahead = xi_a >= xi_h``) only in the
+  *ahead* order and only for the interaction-aware model; the courtesy braking bound is
+  inside the policy;
+- at the intersection also ``hold`` (4 states): the anchor branch's AV and HV states at
+  the branching step, a sample-and-hold ``hold[k+1] = hold[k] + e[k+1] s[k+1]`` with the
+  one-hot ``branch_onehot`` parameter ``e``; ``P_cross`` is evaluated on ``hold[N]``.
 
 Orders (structural, one NLP each): per branch ``ahead`` (AV first) or ``behind``; the
-safety constraints ``g + margin <= 0`` (``margin`` = 1 cm, above Ipopt's tolerance), imposed
-at every SUMO step inside each prediction step (exact positions of the constant-input
-step, so the executed trajectory is checked where the simulator samples it; with
-``dt = 2 step`` that is the midpoint and the end of each step), relaxed by ``relax[j]``
-(inactive branch or no HV) through ``- relax * 1e4``:
+safety constraints ``g + margin <= 0`` (``margin`` = 1 cm, above the solvers'
+tolerances), imposed at every SUMO step inside each prediction step (exact positions of
+the constant-input step, so the executed trajectory is checked where the simulator
+samples it; with ``dt = 2 step`` that is the midpoint and the end of each step), relaxed
+by ``relax[j]`` (inactive branch or no HV) through ``- relax * 1e4``:
 
 - merge behind: ``xi_A <= fmax(0, xi_H - L_H - d_safe)``;
 - merge ahead:  ``xi_H <= fmax(0, xi_A - L_A - d_safe)``;
@@ -32,19 +36,20 @@ step, so the executed trajectory is checked where the simulator samples it; with
   the AV has cleared it); behind: ``fmin(xi_A, Z_H + L_H - xi_H) <= 0``;
 - traffic light, red branch: ``xi_A <= -stop_offset`` (stop before the line); green: none;
 - terminal (red light, intersection behind): the AV can still stop before the line with
-  its comfortable braking after the horizon (see :meth:`TreeProblem._terminal_constraint`).
+  its comfortable braking after the horizon (see :func:`terminal_constraint`).
 
 Objective ``sum_j P_j sum_k stage_cost(v[k, j], u[k, j], u[k-1, j])`` (paper eq.
 ``optimization_objective``; ``u[-1]`` is the input applied last period) with
 ``P_j = from_model P_model_j + (1 - from_model) p_fixed_j``; at the intersection
 ``P_model = [P_cross, 1 - P_cross]``, ``P_cross`` of the AV's and HV's predicted states at
-the branching step (selected by the ``branch_onehot`` parameter from the anchor branch,
-which all children equal there).
+the branching step.
 
 Built once per ``(spec, orders)`` and process (:func:`tree_problem`) and shared by the
 planners; parameters (changed every cycle without rebuilding): ``x0_a``, ``x0_h``, ``u_prev``,
 ``v_ref``, ``hv_before``, ``tied``, ``anchor``, ``relax``, ``p_fixed``, ``from_model``,
-``branch_onehot``, ``v_ref_h``, ``xi_stop_h``, ``v_ref_before``.
+``branch_onehot``, ``v_ref_h``, ``xi_stop_h``, ``v_ref_before``. Two solvers per problem,
+made on first use (:mod:`.solver`): SQP with a Gauss-Newton Hessian and HPIPM (the stage
+order above is its OCP structure), and Ipopt.
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ from __future__ import annotations
 import functools
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -61,14 +66,24 @@ import numpy as np
 from ...models.cost import CostWeights, stage_cost
 from ...models.decision import DecisionParams, p_cross
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, policy_acceleration
+from ...models.sym import fmax, fmin, if_else
 from ...models.vehicle import step
 from ...scenario import CrossingDecision, Scenario
-from .solver import NlpResult, SolverSettings, make_solver, solve
+from .solver import (
+    IPOPT,
+    SQP,
+    SQP_QUICK,
+    NlpResult,
+    SolverSettings,
+    make_ipopt,
+    make_sqp,
+    solve,
+)
 
 #: Added to a relaxed constraint's bound [m].
 RELAX_M = 1.0e4
-#: Safety constraints hold with this margin, above Ipopt's constraint tolerance, so a
-#: plan on a boundary never reads as a (zero-depth) overlap in the metrics [m].
+#: Safety constraints hold with this margin, above the solvers' constraint tolerance, so
+#: a plan on a boundary never reads as a (zero-depth) overlap in the metrics [m].
 SAFETY_MARGIN_M = 0.01
 #: Weight pulling a tied free input onto the shared one [1/(m/s^2)^2].
 TIE_REGULARISATION = 1.0e-6
@@ -191,6 +206,19 @@ class ProblemSpec:
             return [(NO_ORDER,) * self.n_branches]
         return list(itertools.product((BEHIND, AHEAD), repeat=self.n_branches))
 
+    def single(self, branch: int) -> ProblemSpec:
+        """The spec of a one-branch tree: branch ``branch`` alone (no decision model).
+
+        Once the realised branch is known the other branches carry no cost and no
+        constraints, so the tree problem reduces to this one (:mod:`.planner`).
+        """
+        return replace(
+            self,
+            branches=(self.branches[branch],),
+            policy_kinds=(self.policy_kinds[branch],),
+            decision=None,
+        )
+
 
 class _Blocks:
     """Named blocks of one flat CasADi symbol vector (column-major, like ``ca.vec``)."""
@@ -265,6 +293,28 @@ class Prediction:
         return float(self.probability @ self.branch_cost)
 
 
+@dataclass
+class _State:
+    """The symbolic state of every branch at one step (lists over branches)."""
+
+    xa: list[Any]
+    va: list[Any]
+    xh: list[Any]
+    vh: list[Any]
+    up: list[Any]
+    hold: list[Any] = field(default_factory=list)
+
+    def vector(self, hv_variables: list[bool]) -> ca.SX:
+        """The stage's decision variables (an HV's states only where they are variables)."""
+        parts: list[Any] = []
+        for j in range(len(self.xa)):
+            parts += [self.xa[j], self.va[j]]
+            if hv_variables[j]:
+                parts += [self.xh[j], self.vh[j]]
+            parts.append(self.up[j])
+        return ca.vertcat(*parts, *self.hold)
+
+
 class TreeProblem:
     """The NLP of one order combination (see the module docstring)."""
 
@@ -275,17 +325,19 @@ class TreeProblem:
             raise ValueError(f"{spec.n_branches} branches but orders {orders}")
         self.spec = spec
         self.orders = tuple(orders)
+        self.settings = settings or SolverSettings()
         n, n_br = spec.n_steps, spec.n_branches
-        self.variables = _Blocks("")
-        w = self.variables.add("W", n, n_br)
-        xa_var = self.variables.add("XA", n, n_br)
-        va_var = self.variables.add("VA", n, n_br)
-        if spec.has_human:
-            xh_var = self.variables.add("XH", n, n_br)
-            vh_var = self.variables.add("VH", n, n_br)
-        decides = spec.kind == "crossing" and spec.decision is not None
-        if decides:
-            xb_var = self.variables.add("XB", 4, 1)
+        self.human = spec.has_human
+        self.decides = spec.kind == "crossing" and spec.decision is not None
+        # An HV that does not react to the AV (track / stop policies, the behind order,
+        # the non-interactive model) has a trajectory fixed by the parameters: it is an
+        # expression, not a variable, which keeps the stages small for the QP solver.
+        self.hv_variables = [self.human and self.reacts(j) for j in range(n_br)]
+        self._branch_sizes = [5 if var else 3 for var in self.hv_variables]
+        self._branch_offsets = np.concatenate([[0], np.cumsum(self._branch_sizes)[:-1]])
+        self.n_state = sum(self._branch_sizes) + (4 if self.decides else 0)
+        self.stage_size = n_br + self.n_state
+        self.n_x = n * self.stage_size
         self.params = _Blocks("p_")
         p = {
             name: self.params.add(name, rows, cols)
@@ -306,73 +358,172 @@ class TreeProblem:
                 ("v_ref_before", 1, 1),
             )
         }
-        u = self._inputs(w, p)
-        xa = ca.vertcat(ca.repmat(p["x0_a"][0], 1, n_br), xa_var)
-        va = ca.vertcat(ca.repmat(p["x0_a"][1], 1, n_br), va_var)
-        defects = []
-        for j in range(n_br):
-            for k in range(n):
-                s_next, v_next = step(xa[k, j], va[k, j], u[k, j], spec.dt_s)
-                defects += [xa[k + 1, j] - s_next, va[k + 1, j] - v_next]
-        if spec.has_human:
-            xh = ca.vertcat(ca.repmat(p["x0_h"][0], 1, n_br), xh_var)
-            vh = ca.vertcat(ca.repmat(p["x0_h"][1], 1, n_br), vh_var)
-            uh = self._human_inputs(xh, vh, xa, va, p)
+        pvec = self.params.vector()
+        self._policy_before, self._policy_after = self._policies(p)
+
+        # -- the NLP, stage by stage ----------------------------------------------------
+        stage_vars: list[ca.SX] = []
+        equality: list[bool] = []
+        rows: list[Any] = []
+        ng: list[int] = []
+        costs: list[Any] = [0] * n_br
+        tie_reg: Any = 0
+        traj = _Trajectories(n, n_br)
+        state = self._initial_state(p)
+        traj.store(0, state)
+        for k in range(n):
+            w = ca.SX.sym(f"W_{k}", n_br)
+            u, uh, following, stage_costs, tie = self._transition(k, state, w, p, clip=False)
+            x_next = ca.SX.sym(f"X_{k + 1}", self.n_state)
+            stage_vars += [w, x_next]
+            gap = x_next - following.vector(self.hv_variables)
+            path = self._path_constraints(k, state, u, uh, p)
+            rows += [*ca.vertsplit(gap), *path]
+            equality += [True] * self.n_state + [False] * len(path)
+            ng.append(len(path))
             for j in range(n_br):
-                for k in range(n):
-                    s_next, v_next = step(xh[k, j], vh[k, j], uh[k, j], spec.dt_s)
-                    defects += [xh[k + 1, j] - s_next, vh[k + 1, j] - v_next]
-        else:
-            xh = vh = ca.SX.zeros(n + 1, n_br)
-            uh = ca.SX.zeros(n, n_br)
-        safety = self._safety(xa, va, u, xh, vh, uh, p)
-        branch_cost = self._branch_costs(u, va, p)
-        if decides:
-            # The states at the branching step, lifted into 4 variables by linear
-            # equalities, so that P_cross * J_j couples only them with the branches'
-            # variables (selected from the whole horizon, the Hessian would be dense).
-            defects += list(ca.vertsplit(xb_var - self._branching_state(xa, va, xh, vh, p)))
-            p_model = self._model_probabilities(xb_var)
-        else:
+                costs[j] += stage_costs[j]
+            tie_reg += tie
+            traj.store_inputs(k, u, uh)
+            state = self._unpack(x_next, following)
+            traj.store(k + 1, state)
+        terminal = self._terminal_constraints(state, p)
+        rows += terminal
+        equality += [False] * len(terminal)
+        ng.append(len(terminal))
+
+        branch_cost = ca.vertcat(*costs)
+        p_model = self._model_probabilities(ca.vertcat(*state.hold)) if self.decides else None
+        if p_model is None:
             p_model = p["p_fixed"]
         weight = p["from_model"] * p_model + (1 - p["from_model"]) * p["p_fixed"]
-        anchor_w = ca.mtimes(w, p["anchor"])
-        tie_reg = TIE_REGULARISATION * ca.sum1(
-            ca.sum2(p["tied"] * (w - ca.repmat(anchor_w, 1, n_br)) ** 2)
-        )
         objective = ca.dot(weight, branch_cost) + tie_reg
 
-        x = self.variables.vector()
-        pvec = self.params.vector()
-        g = ca.vertcat(*defects, *safety)
-        self.n_defects = len(defects)  # equalities: dynamics (and the branching state)
-        self.n_safety = len(safety)
-        self.lbg = np.concatenate([np.zeros(self.n_defects), np.full(self.n_safety, -np.inf)])
-        self.ubg = np.zeros(self.n_defects + self.n_safety)
-        self.lbx = self.variables.pack({"W": -spec.brake_max_mps2, "VA": 0.0}, default=-np.inf)
-        self.ubx = self.variables.pack(
-            {"W": spec.accel_max_mps2, "VA": spec.v_max_mps}, default=np.inf
+        x = ca.vertcat(*stage_vars)
+        g = ca.vertcat(*rows)
+        self.nlp = {"x": x, "p": pvec, "f": objective, "g": g}
+        self.equality = np.array(equality, dtype=bool)
+        self.n_g = len(rows)
+        self.lbg = np.where(self.equality, 0.0, -np.inf)
+        self.ubg = np.zeros(self.n_g)
+        self.lbx, self.ubx = self._variable_bounds()
+        self.bounds = tuple(ca.DM(b) for b in (self.lbx, self.ubx, self.lbg, self.ubg))
+        self.structure = (
+            [0] + [self.n_state] * n,
+            [n_br] * n + [0],
+            ng,
         )
-        self.settings = settings or SolverSettings()
-        self.solver = make_solver(
-            f"tree_{'_'.join(self.orders)}",
-            {"x": x, "p": pvec, "f": objective, "g": g},
-            self.settings,
+        # Gauss-Newton Hessian: the stage costs' Hessian at the current weights (the
+        # dynamics and the safety rows are piecewise linear in the variables).
+        lam_f = ca.SX.sym("lam_f")
+        lam_g = ca.SX.sym("lam_g", self.n_g)
+        hessian = ca.hessian(tie_reg, x)[0]
+        for j in range(n_br):
+            hessian += weight[j] * ca.hessian(costs[j], x)[0]
+        hessian = lam_f * hessian
+        # plus the convex terminal rows' curvature (multipliers of ``<= 0`` rows are >= 0)
+        for i, row in enumerate(terminal):
+            hessian += ca.fmax(lam_g[self.n_g - len(terminal) + i], 0) * ca.hessian(row, x)[0]
+        self._hessian = ca.Function(
+            "gn_hessian",
+            [x, pvec, lam_f, lam_g],
+            [hessian],
+            ["x", "p", "lam_f", "lam_g"],
+            ["hess_gamma_x_x"],
         )
         self._report = ca.Function(
             "report",
             [x, pvec],
-            [u, xa, va, xh, vh, uh, weight, branch_cost, p_model],
+            [traj.u, traj.xa, traj.va, traj.xh, traj.vh, traj.uh, weight, branch_cost, p_model],
         )
         self._constraints = ca.Function("constraints", [x, pvec], [g])
         self._rollout = self._build_rollout(p, pvec)
+        index = np.arange(self.n_x).reshape(n, self.stage_size)
+        self._w_index = index[:, :n_br]
+        self._solvers: dict[str, ca.Function] = {}
 
     # -- pieces of the problem --------------------------------------------------------
-    @staticmethod
-    def _inputs(w: ca.SX, p: Mapping[str, ca.SX]) -> ca.SX:
-        n_br = w.shape[1]
-        anchor_w = ca.repmat(ca.mtimes(w, p["anchor"]), 1, n_br)
-        return p["tied"] * anchor_w + (1 - p["tied"]) * w
+    def _initial_state(self, p: Mapping[str, ca.SX]) -> _State:
+        n_br = self.spec.n_branches
+        hold = []
+        if self.decides:
+            e0 = p["branch_onehot"][0]
+            hold = [e0 * p["x0_a"][0], e0 * p["x0_a"][1], e0 * p["x0_h"][0], e0 * p["x0_h"][1]]
+        return _State(
+            xa=[p["x0_a"][0]] * n_br,
+            va=[p["x0_a"][1]] * n_br,
+            xh=[p["x0_h"][0]] * n_br,
+            vh=[p["x0_h"][1]] * n_br,
+            up=[p["u_prev"]] * n_br,
+            hold=hold,
+        )
+
+    def _unpack(self, x_stage: ca.SX, following: _State) -> _State:
+        """The state of a stage's variables; fixed HV trajectories come from ``following``."""
+        entries = ca.vertsplit(x_stage)
+        out = _State([], [], [], [], [], list(entries[sum(self._branch_sizes) :]))
+        for j, offset in enumerate(self._branch_offsets):
+            block = entries[offset : offset + self._branch_sizes[j]]
+            out.xa.append(block[0])
+            out.va.append(block[1])
+            if self.hv_variables[j]:
+                out.xh.append(block[2])
+                out.vh.append(block[3])
+            else:
+                out.xh.append(following.xh[j])
+                out.vh.append(following.vh[j])
+            out.up.append(block[-1])
+        return out
+
+    def _transition(
+        self, k: int, state: _State, w: Any, p: Mapping[str, ca.SX], clip: bool
+    ) -> tuple[list[Any], list[Any], _State, list[Any], Any]:
+        """Step ``k``: applied inputs, HV inputs, the next state, stage costs, tie term.
+
+        Args:
+            k: the step.
+            state: the state at ``k``.
+            w: the free inputs ``W[k, :]``.
+            p: parameters.
+            clip: clip the applied inputs to the speed bounds (rollouts).
+        """
+        spec = self.spec
+        n_br = spec.n_branches
+        dt = spec.dt_s
+        anchor_w = ca.dot(w, p["anchor"])
+        tied = p["tied"]
+        u = [tied[k, j] * anchor_w + (1 - tied[k, j]) * w[j] for j in range(n_br)]
+        if clip:  # no reversing, no speeding (the tied branches share states, so inputs)
+            u = [
+                ca.fmin(ca.fmax(u[j], -state.va[j] / dt), (spec.v_max_mps - state.va[j]) / dt)
+                for j in range(n_br)
+            ]
+        tie = TIE_REGULARISATION * sum(tied[k, j] * (w[j] - anchor_w) ** 2 for j in range(n_br))
+        uh: list[Any] = [0.0] * n_br
+        nxt = _State([], [], [], [], [])
+        costs = []
+        for j in range(n_br):
+            costs.append(stage_cost(state.va[j], u[j], state.up[j], p["v_ref"], spec.weights, dt))
+            xa, va = step(state.xa[j], state.va[j], u[j], dt)
+            nxt.xa.append(xa)
+            nxt.va.append(va)
+            if self.human:
+                uh[j] = self._human_input(j, k, state, p)
+                xh, vh = step(state.xh[j], state.vh[j], uh[j], dt)
+            else:
+                xh = vh = 0.0
+            nxt.xh.append(xh)
+            nxt.vh.append(vh)
+            nxt.up.append(u[j])
+        if self.decides:
+            e = p["branch_onehot"][k + 1]
+            anchor = p["anchor"]
+            s_next = [
+                sum(anchor[j] * values[j] for j in range(n_br))
+                for values in (nxt.xa, nxt.va, nxt.xh, nxt.vh)
+            ]
+            nxt.hold = [state.hold[i] + e * s_next[i] for i in range(4)]
+        return u, uh, nxt, costs, tie
 
     def _policies(self, p: Mapping[str, ca.SX]) -> tuple[HumanPolicy, list[HumanPolicy]]:
         before = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=p["v_ref_before"])
@@ -384,135 +535,75 @@ class TreeProblem:
         ]
         return before, after  # type: ignore[return-value]
 
-    def _human_input(
-        self,
-        j: int,
-        k: int,
-        xh: Any,
-        vh: Any,
-        xa: Any,
-        va: Any,
-        p: Mapping[str, ca.SX],
-    ) -> Any:
+    def reacts(self, j: int) -> bool:
+        """Branch ``j``'s HV reacts to the AV (interaction-aware ``follow``, AV ahead)."""
         spec = self.spec
-        before, after = self._policies(p)
-        reacts = (
+        return (
             spec.interaction
             and self.orders[j] == AHEAD
             and spec.policy_kinds[j] is PolicyKind.FOLLOW
         )
-        av_ahead = xa >= xh if reacts else False
+
+    def _human_input(self, j: int, k: int, state: _State, p: Mapping[str, ca.SX]) -> Any:
+        spec = self.spec
         assert spec.driver is not None
-        u_before = policy_acceleration(before, spec.driver, xh, vh, xa, va, spec.dt_s)
+        xh, vh, xa, va = state.xh[j], state.vh[j], state.xa[j], state.va[j]
+        av_ahead = xa >= xh if self.reacts(j) else False
+        u_before = policy_acceleration(self._policy_before, spec.driver, xh, vh, xa, va, spec.dt_s)
         u_after = policy_acceleration(
-            after[j], spec.driver, xh, vh, xa, va, spec.dt_s, av_ahead=av_ahead
+            self._policy_after[j], spec.driver, xh, vh, xa, va, spec.dt_s, av_ahead=av_ahead
         )
         mask = p["hv_before"][k, j]
         return mask * u_before + (1 - mask) * u_after
 
-    def _human_inputs(
-        self, xh: ca.SX, vh: ca.SX, xa: ca.SX, va: ca.SX, p: Mapping[str, ca.SX]
-    ) -> ca.SX:
-        n, n_br = self.spec.n_steps, self.spec.n_branches
-        uh = ca.SX.zeros(n, n_br)
-        for j in range(n_br):
-            for k in range(n):
-                uh[k, j] = self._human_input(j, k, xh[k, j], vh[k, j], xa[k, j], va[k, j], p)
-        return uh
-
-    def _safety(
-        self,
-        xa: ca.SX,
-        va: ca.SX,
-        u: ca.SX,
-        xh: ca.SX,
-        vh: ca.SX,
-        uh: ca.SX,
-        p: Mapping[str, ca.SX],
-    ) -> list[ca.SX]:
-        """Safety rows ``g <= 0``: every SUMO step of every prediction step, and terminal."""
+    def _path_constraints(
+        self, k: int, state: _State, u: list[Any], uh: list[Any], p: Mapping[str, ca.SX]
+    ) -> list[Any]:
+        """Safety rows ``g <= 0`` of step ``k``: at every SUMO step inside it."""
         spec = self.spec
-        rows: list[ca.SX] = []
+        rows: list[Any] = []
+        fixed = self._fixed_margins()
         for j, order in enumerate(self.orders):
             relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M
-            for k in range(spec.n_steps):
-                for m in range(1, spec.substeps + 1):
-                    tau = spec.dt_s * m / spec.substeps
-                    xi_a = _position(xa[k, j], va[k, j], u[k, j], tau)
-                    xi_h = _position(xh[k, j], vh[k, j], uh[k, j], tau)
-                    g = self._order_constraint(order, spec.branches[j], xi_a, xi_h)
-                    if g is not None:
-                        rows.append(g - relax)
-            n = spec.n_steps
-            g = self._terminal_constraint(order, spec.branches[j], xa[n, j], va[n, j], xh[n, j])
+            for m in range(1, spec.substeps + 1):
+                tau = spec.dt_s * m / spec.substeps
+                xi_a = _position(state.xa[j], state.va[j], u[j], tau)
+                xi_h = _position(state.xh[j], state.vh[j], uh[j], tau)
+                g = order_constraint(spec, order, spec.branches[j], xi_a, xi_h, fixed[j])
+                if g is not None:
+                    rows.append(g - relax)
+        return rows
+
+    def _fixed_margins(self) -> list[float | None]:
+        """Per branch: the safety margin where the HV's trajectory is fixed, else ``None``."""
+        return [None if var else SAFETY_MARGIN_M for var in self.hv_variables]
+
+    def _terminal_constraints(self, state: _State, p: Mapping[str, ca.SX]) -> list[Any]:
+        rows: list[Any] = []
+        fixed = self._fixed_margins()
+        for j, order in enumerate(self.orders):
+            relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M
+            g = terminal_constraint(
+                self.spec,
+                order,
+                self.spec.branches[j],
+                state.xa[j],
+                state.va[j],
+                state.xh[j],
+                fixed[j],
+            )
             if g is not None:
                 rows.append(g - relax)
         return rows
-
-    def _order_constraint(self, order: str, branch: str, xi_a: ca.SX, xi_h: ca.SX) -> Any:
-        """The ``<= 0`` safety expression of one branch and step (``None``: none)."""
-        spec = self.spec
-        if spec.kind == "traffic_light":
-            return xi_a + spec.stop_offset_m if branch == "red" else None
-        if spec.kind == "driver_type":
-            if order == AHEAD:
-                return xi_h - ca.fmax(0, xi_a - spec.ego_length_m - spec.d_safe_m)
-            return xi_a - ca.fmax(0, xi_h - spec.human_length_m - spec.d_safe_m)
-        if order == AHEAD:
-            return ca.fmin(xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a)
-        return ca.fmin(xi_a, spec.human_zone_m + spec.human_length_m - xi_h)
-
-    def _terminal_constraint(
-        self, order: str, branch: str, xi_a: ca.SX, v_a: ca.SX, xi_h: ca.SX
-    ) -> Any:
-        """Where the AV must wait before a line, it can still stop there after the horizon.
-
-        Red light: ``xi_A + v_A^2 / (2 b) <= -stop_offset``; intersection behind:
-        ``fmin(xi_A + v_A^2 / (2 b), Z_H + L_H - xi_H) <= 0`` (the HV has cleared, or the
-        AV can stop before the zone) with the comfortable braking ``b``. Without it the
-        cheapest plan reaches the line at speed at the end of the horizon and the next
-        cycle is infeasible.
-        """
-        spec = self.spec
-        stopping_m = v_a * v_a / (2.0 * spec.comfort_brake_mps2)
-        if spec.kind == "traffic_light" and branch == "red":
-            return xi_a + stopping_m + spec.stop_offset_m
-        if spec.kind == "crossing" and order == BEHIND:
-            return ca.fmin(xi_a + stopping_m, spec.human_zone_m + spec.human_length_m - xi_h)
-        return None
-
-    def _branch_costs(self, u: ca.SX, va: ca.SX, p: Mapping[str, ca.SX]) -> ca.SX:
-        spec = self.spec
-        costs = []
-        for j in range(spec.n_branches):
-            total = 0
-            for k in range(spec.n_steps):
-                u_prev = p["u_prev"] if k == 0 else u[k - 1, j]
-                total += stage_cost(va[k, j], u[k, j], u_prev, p["v_ref"], spec.weights, spec.dt_s)
-            costs.append(total)
-        return ca.vertcat(*costs)
-
-    @staticmethod
-    def _branching_state(
-        xa: ca.SX, va: ca.SX, xh: ca.SX, vh: ca.SX, p: Mapping[str, ca.SX]
-    ) -> ca.SX:
-        """``[xi_a, v_a, xi_h, v_h]`` at the branching step, from the anchor branch."""
-        pick = p["branch_onehot"]
-
-        def at_branching(states: ca.SX) -> ca.SX:
-            return ca.dot(pick, ca.mtimes(states, p["anchor"]))
-
-        return ca.vertcat(at_branching(xa), at_branching(va), at_branching(xh), at_branching(vh))
 
     def _model_probabilities(self, state: ca.SX) -> ca.SX:
         """``[P_cross, 1 - P_cross]`` (in branch order) of the state at branching."""
         spec = self.spec
         assert spec.decision is not None
-        params = spec.decision
         xi_a, v_a, xi_h, v_h = ca.vertsplit(state)
         # The arguments of p_cross as in HumanAgent.crossing_probability.
         crossing = p_cross(
-            -xi_a, v_a, -xi_h, spec.human_zone_m + spec.human_length_m - xi_h, v_h, params
+            -xi_a, v_a, -xi_h, spec.human_zone_m + spec.human_length_m - xi_h, v_h, spec.decision
         )
         index = {name: j for j, name in enumerate(spec.branches)}
         out = ca.SX.zeros(spec.n_branches, 1)
@@ -520,70 +611,85 @@ class TreeProblem:
         out[index["stop"]] = 1 - crossing
         return out
 
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        spec = self.spec
+        n_br = spec.n_branches
+        lower = np.full((spec.n_steps, self.stage_size), -np.inf)
+        upper = np.full((spec.n_steps, self.stage_size), np.inf)
+        lower[:, :n_br] = -spec.brake_max_mps2
+        upper[:, :n_br] = spec.accel_max_mps2
+        speed = n_br + self._branch_offsets + 1
+        lower[:, speed] = 0.0
+        upper[:, speed] = spec.v_max_mps
+        return lower.ravel(), upper.ravel()
+
     def _build_rollout(self, p: Mapping[str, ca.SX], pvec: ca.SX) -> ca.Function:
-        """Forward simulation ``(W, p) -> x``: a consistent initial guess for any input."""
+        """Forward simulation ``(W, p) -> x``: a consistent initial guess for any input.
+
+        The applied inputs are clipped to the speed bounds (no reversing, no speeding) and
+        stored as the free inputs, so the guess satisfies the dynamics and the bounds.
+        """
         spec = self.spec
         n, n_br = spec.n_steps, spec.n_branches
-        w = ca.SX.sym("W_roll", n, n_br)
-        u = self._inputs(w, p)
-        xa = ca.SX.zeros(n + 1, n_br)
-        va = ca.SX.zeros(n + 1, n_br)
-        xh = ca.SX.zeros(n + 1, n_br)
-        vh = ca.SX.zeros(n + 1, n_br)
-        for j in range(n_br):
-            xa[0, j], va[0, j] = p["x0_a"][0], p["x0_a"][1]
-            xh[0, j], vh[0, j] = p["x0_h"][0], p["x0_h"][1]
-            for k in range(n):
-                # the guess respects the speed bounds: no reversing, no speeding
-                u_kj = ca.fmin(
-                    ca.fmax(u[k, j], -va[k, j] / spec.dt_s),
-                    (spec.v_max_mps - va[k, j]) / spec.dt_s,
-                )
-                xa[k + 1, j], va[k + 1, j] = step(xa[k, j], va[k, j], u_kj, spec.dt_s)
-                if spec.has_human:
-                    uh = self._human_input(j, k, xh[k, j], vh[k, j], xa[k, j], va[k, j], p)
-                    xh[k + 1, j], vh[k + 1, j] = step(xh[k, j], vh[k, j], uh, spec.dt_s)
-        blocks = [w, xa[1:, :], va[1:, :]]
-        if spec.has_human:
-            blocks += [xh[1:, :], vh[1:, :]]
-        if "XB" in self.variables.shapes:
-            blocks.append(self._branching_state(xa, va, xh, vh, p))
-        x = ca.vertcat(*[ca.vec(b) for b in blocks])
-        return ca.Function("rollout", [w, pvec], [x])
+        w_all = ca.SX.sym("W_roll", n, n_br)
+        state = self._initial_state(p)
+        blocks = []
+        for k in range(n):
+            u, _uh, state, _costs, _tie = self._transition(k, state, w_all[k, :].T, p, clip=True)
+            blocks += [ca.vertcat(*u), state.vector(self.hv_variables)]
+        return ca.Function("rollout", [w_all, pvec], [ca.vertcat(*blocks)])
 
     # -- use --------------------------------------------------------------------------
     def pack_parameters(self, values: Mapping[str, Any]) -> np.ndarray:
         """The flat parameter vector from named blocks (see the module docstring)."""
         return self.params.pack(values)
 
-    def rollout(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def rollout(self, w: np.ndarray, p: Any) -> ca.DM:
         """A primal guess: the states that the free inputs ``w`` (``(N, J)``) produce."""
-        return np.asarray(self._rollout(w, p)).ravel()
+        return self._rollout(w, p)
+
+    def solver(self, method: str) -> ca.Function:
+        """The ``nlpsol`` of a route (see :mod:`.solver`), made on first use."""
+        if method not in self._solvers:
+            name = f"tree_{'_'.join(self.orders)}_{method}"
+            if method in (SQP, SQP_QUICK):
+                self._solvers[method] = make_sqp(
+                    name,
+                    self.nlp,
+                    self.settings,
+                    self.structure,
+                    self._hessian,
+                    method == SQP_QUICK,
+                )
+            else:
+                self._solvers[method] = make_ipopt(name, self.nlp, self.settings)
+        return self._solvers[method]
 
     def solve(
         self,
-        p: np.ndarray,
-        x0: np.ndarray,
-        lam_x0: np.ndarray | None = None,
-        lam_g0: np.ndarray | None = None,
+        p: ca.DM,
+        x0: ca.DM,
+        method: str = IPOPT,
+        lam_x0: ca.DM | None = None,
+        lam_g0: ca.DM | None = None,
     ) -> NlpResult:
-        """Solve from a primal (and optionally dual) guess."""
-        result = solve(self.solver, x0, p, self.lbx, self.ubx, self.lbg, self.ubg, lam_x0, lam_g0)
+        """Solve from a primal (and optionally dual) guess, then check feasibility."""
+        result = solve(self.solver(method), method, x0, p, self.bounds, lam_x0, lam_g0)
         if result.success:
             violation = self.violation(result.x, p)
             result = result.checked(violation, self.settings.feasibility_tol)
         return result
 
-    def violation(self, x: np.ndarray, p: np.ndarray) -> float:
+    def violation(self, x: np.ndarray, p: Any) -> float:
         """Largest violation of the constraints and bounds at ``x`` [m or m/s]."""
-        g = np.asarray(self._constraints(x, p)).ravel()
+        g = self._constraints(x, p).full().ravel()
         over = np.concatenate([self.lbg - g, g - self.ubg, self.lbx - x, x - self.ubx])
         over = over[np.isfinite(over)]
         return float(max(0.0, over.max())) if over.size else 0.0
 
-    def predict(self, x: np.ndarray, p: np.ndarray) -> Prediction:
+    def predict(self, x: np.ndarray, p: Any) -> Prediction:
         """The trajectories, probabilities and costs at a primal point."""
-        out = [np.asarray(v) for v in self._report(x, p)]
+        out = [v.full() for v in self._report(x, p)]
         return Prediction(
             u=out[0],
             xi_a=out[1],
@@ -598,7 +704,99 @@ class TreeProblem:
 
     def free_inputs(self, x: np.ndarray) -> np.ndarray:
         """The ``W`` block of a primal point, ``(N, J)``."""
-        return self.variables.unpack(x)["W"]
+        return np.asarray(x).ravel()[self._w_index]
+
+
+class _Trajectories:
+    """Collects the symbolic trajectories of every branch while the NLP is built."""
+
+    def __init__(self, n: int, n_br: int) -> None:
+        self.u = ca.SX.zeros(n, n_br)
+        self.uh = ca.SX.zeros(n, n_br)
+        self.xa = ca.SX.zeros(n + 1, n_br)
+        self.va = ca.SX.zeros(n + 1, n_br)
+        self.xh = ca.SX.zeros(n + 1, n_br)
+        self.vh = ca.SX.zeros(n + 1, n_br)
+
+    def store(self, k: int, state: _State) -> None:
+        for j in range(len(state.xa)):
+            self.xa[k, j] = state.xa[j]
+            self.va[k, j] = state.va[j]
+            self.xh[k, j] = state.xh[j]
+            self.vh[k, j] = state.vh[j]
+
+    def store_inputs(self, k: int, u: list[Any], uh: list[Any]) -> None:
+        for j in range(len(u)):
+            self.u[k, j] = u[j]
+            self.uh[k, j] = uh[j]
+
+
+def order_constraint(
+    spec: ProblemSpec,
+    order: str,
+    branch: str,
+    xi_a: Any,
+    xi_h: Any,
+    fixed_margin: float | None = None,
+) -> Any:
+    """The ``<= 0`` safety expression of one branch at one instant (``None``: none).
+
+    On floats or CasADi symbols (the NLP rows and the pruning rollouts use this one
+    definition). The merge's and the intersection's rows are disjunctions (``fmax`` /
+    ``fmin``): "the HV has not reached the conflict yet, or the AV is clear of it". Where
+    the HV's position is fixed by the parameters (it does not react to the AV), pass the
+    row's ``fixed_margin`` (the row is ``g + margin <= 0``): the disjunction is then
+    decided on the HV's side with ``if_else``, giving a row with the same feasible set
+    that is linear in the AV's position, so a linearisation never sees the flat piece.
+    """
+    if spec.kind == "traffic_light":
+        return xi_a + spec.stop_offset_m if branch == "red" else None
+    if spec.kind == "driver_type":
+        if order == AHEAD:
+            clear_of = xi_a - spec.ego_length_m - spec.d_safe_m
+            if fixed_margin is not None:
+                return if_else(xi_h + fixed_margin <= 0.0, xi_h, xi_h - clear_of)
+            return xi_h - fmax(0.0, clear_of)
+        return xi_a - fmax(0.0, xi_h - spec.human_length_m - spec.d_safe_m)
+    if order == AHEAD:
+        if fixed_margin is not None:
+            return if_else(
+                xi_h + fixed_margin <= 0.0, xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a
+            )
+        return fmin(xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a)
+    to_clear = spec.human_zone_m + spec.human_length_m - xi_h
+    if fixed_margin is not None:
+        return if_else(to_clear + fixed_margin <= 0.0, to_clear, xi_a)
+    return fmin(xi_a, to_clear)
+
+
+def terminal_constraint(
+    spec: ProblemSpec,
+    order: str,
+    branch: str,
+    xi_a: Any,
+    v_a: Any,
+    xi_h: Any,
+    fixed_margin: float | None = None,
+) -> Any:
+    """Where the AV must wait before a line, it can still stop there after the horizon.
+
+    Red light: ``xi_A + v_A^2 / (2 b) <= -stop_offset``; intersection behind:
+    ``fmin(xi_A + v_A^2 / (2 b), Z_H + L_H - xi_H) <= 0`` (the HV has cleared, or the
+    AV can stop before the zone) with the comfortable braking ``b``. Without it the
+    cheapest plan reaches the line at speed at the end of the horizon and the next
+    cycle is infeasible. ``None`` where there is no such row; ``fixed_margin`` as in
+    :func:`order_constraint`.
+    """
+    stopping_m = v_a * v_a / (2.0 * spec.comfort_brake_mps2)
+    if spec.kind == "traffic_light" and branch == "red":
+        return xi_a + stopping_m + spec.stop_offset_m
+    if spec.kind == "crossing" and order == BEHIND:
+        to_clear = spec.human_zone_m + spec.human_length_m - xi_h
+        if fixed_margin is not None:
+            return if_else(to_clear + fixed_margin <= 0.0, to_clear, xi_a + stopping_m)
+        return fmin(xi_a + stopping_m, to_clear)
+    return None
 
 
 def _position(xi: Any, v: Any, u: Any, tau_s: float) -> Any:
@@ -606,7 +804,7 @@ def _position(xi: Any, v: Any, u: Any, tau_s: float) -> Any:
     return xi + v * tau_s + 0.5 * u * tau_s * tau_s
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=128)
 def tree_problem(
     spec: ProblemSpec, orders: Orders, settings: SolverSettings | None = None
 ) -> TreeProblem:

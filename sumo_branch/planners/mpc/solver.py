@@ -1,4 +1,20 @@
-"""The Ipopt wrapper: one options set, one result type, never an exception on failure."""
+"""The NLP solvers of the tree problems: one settings type, one result type, no exceptions.
+
+Two routes solve the same NLP (:class:`~.problem.TreeProblem`):
+
+- ``sqp`` (default): CasADi's ``sqpmethod`` with a Gauss-Newton Hessian (the Hessian of
+  the quadratic stage costs, weighted by the branch probabilities at the current point)
+  and HPIPM, a Riccati-based interior-point QP solver that exploits the stage structure
+  of the problem. Warm-started from last cycle's solution it converges in one to three
+  QPs. Its solution is accepted only if ``sqpmethod`` reports success *and* the point
+  passes our own feasibility check; otherwise the cycle falls back to Ipopt.
+- ``ipopt``: Ipopt (MUMPS), with an adaptive barrier; robust from any initial guess, an
+  order of magnitude slower per solve.
+
+The HPIPM QPs and the SQP steps stop at tolerances well below what the plan needs
+(first input 1e-3 m/s^2, cost 1e-4 relative; the benchmark checks both against a
+tight-tolerance Ipopt solution of every recorded problem).
+"""
 
 from __future__ import annotations
 
@@ -12,45 +28,109 @@ import numpy as np
 #: Ipopt return statuses accepted as a solution.
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 
+SQP = "sqp"
+#: The SQP route with the short iteration limit (a first try from a guess that may fail).
+SQP_QUICK = "sqp_quick"
+IPOPT = "ipopt"
+
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """Ipopt settings of the tree problems.
+    """Settings of the tree problems' solvers.
 
     Attributes:
-        max_iter: iteration limit per solve.
+        method: ``sqp`` (SQP with HPIPM first, Ipopt when it fails) or ``ipopt`` (Ipopt
+            only).
+        max_iter: Ipopt's iteration limit per solve (it solves the planner's problems from
+            a warm start in 10 to 30 iterations; a problem it has not solved by then
+            rarely solves at all).
         tol: Ipopt's convergence tolerance.
-        acceptable_tol: tolerance of an "acceptable" solution.
-        max_cpu_time_s: wall limit per solve [s].
+        acceptable_tol: tolerance of an Ipopt "acceptable" solution.
+        max_cpu_time_s: wall limit per Ipopt solve [s].
+        mu_init: Ipopt's initial barrier parameter (small: the guesses are good).
         feasibility_tol: a solution whose constraints are violated by more than this is
-            rejected, whatever Ipopt says [m, m/s].
-
-    The planner warm-starts the primal point (the previous solution's inputs, shifted and
-    rolled out); Ipopt's dual warm start (``warm_start_init_point``) with the previous
-    multipliers changed the iteration count by under 10 % in closed-loop runs, so it is
-    not used.
+            rejected, whatever the solver says [m, m/s].
+        sqp_max_iter: SQP iteration limit (each iteration one QP).
+        sqp_quick_iter: SQP iteration limit of a first try from a guess that may not work
+            out (warm-started SQP converges in one to three iterations when it does).
+        sqp_tol_pr: SQP primal feasibility tolerance [m, m/s].
+        sqp_tol_du: SQP stationarity tolerance (infinity norm of the Lagrangian's
+            gradient).
+        hpipm_mode: HPIPM's preset (``speed_abs``, ``speed``, ``balance``, ``robust``).
+        hpipm_iter_max: HPIPM's iteration limit per QP.
     """
 
-    max_iter: int = 100
+    method: str = SQP
+    max_iter: int = 40
     tol: float = 1e-6
     acceptable_tol: float = 1e-4
     max_cpu_time_s: float = 5.0
+    mu_init: float = 1e-2
     feasibility_tol: float = 1e-4
+    sqp_max_iter: int = 12
+    sqp_quick_iter: int = 5
+    sqp_tol_pr: float = 1e-8
+    sqp_tol_du: float = 1e-7
+    hpipm_mode: str = "balance"
+    hpipm_iter_max: int = 60
+
+    def __post_init__(self) -> None:
+        if self.method not in (SQP, IPOPT):
+            raise ValueError(f"solver method '{self.method}' is not '{SQP}' or '{IPOPT}'")
 
     def ipopt_options(self) -> dict[str, Any]:
-        """``nlpsol`` options."""
-        options: dict[str, Any] = {
+        """``nlpsol`` options of the Ipopt route."""
+        return {
             "print_time": False,
             "error_on_fail": False,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "ipopt.mu_strategy": "adaptive",
+            "ipopt.mu_init": self.mu_init,
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
             "ipopt.acceptable_tol": self.acceptable_tol,
             "ipopt.max_cpu_time": self.max_cpu_time_s,
         }
-        return options
+
+    def sqp_options(
+        self,
+        structure: tuple[list[int], list[int], list[int]],
+        hessian: ca.Function,
+        quick: bool = False,
+    ) -> dict[str, Any]:
+        """``nlpsol`` options of the SQP route.
+
+        Args:
+            structure: ``(nx, nu, ng)`` per stage ``0..N`` (HPIPM's OCP dimensions).
+            hessian: the Gauss-Newton Hessian ``(x, p, lam_f, lam_g) -> H``.
+            quick: with the short iteration limit.
+        """
+        nx, nu, ng = structure
+        return {
+            "print_time": False,
+            "error_on_fail": False,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "max_iter": self.sqp_quick_iter if quick else self.sqp_max_iter,
+            "tol_pr": self.sqp_tol_pr,
+            "tol_du": self.sqp_tol_du,
+            "hess_lag": hessian,
+            "qpsol": "hpipm",
+            "qpsol_options": {
+                "N": len(nx) - 1,
+                "nx": nx,
+                "nu": nu,
+                "ng": ng,
+                "error_on_fail": False,
+                # HPIPM bounds every variable; "infinite" bounds of 1e8 stall its
+                # convergence, 1e5 is far beyond any state here and beyond the relaxed
+                # rows' 1e4 offset.
+                "inf": 1e5,
+                "hpipm": {"mode": self.hpipm_mode, "iter_max": self.hpipm_iter_max},
+            },
+        }
 
 
 @dataclass(frozen=True)
@@ -58,14 +138,15 @@ class NlpResult:
     """One solve.
 
     Attributes:
-        status: Ipopt's return status (or ``Constraint_Violation`` when rejected after).
+        status: the solver's return status (or ``Constraint_Violation`` when rejected).
         success: the solution is usable.
         x: primal solution.
         f: objective value.
         lam_x: bound multipliers.
         lam_g: constraint multipliers.
-        iterations: Ipopt iterations.
+        iterations: solver iterations (SQP: QPs solved).
         solve_ms: wall time [ms].
+        method: the route that produced it (``sqp`` / ``ipopt``).
         violation: largest constraint violation [m, m/s] (``nan`` if not checked).
     """
 
@@ -77,6 +158,7 @@ class NlpResult:
     lam_g: np.ndarray
     iterations: int
     solve_ms: float
+    method: str = IPOPT
     violation: float = float("nan")
 
     def checked(self, violation: float, tolerance: float) -> NlpResult:
@@ -86,47 +168,71 @@ class NlpResult:
         return replace(self, violation=violation)
 
 
-def make_solver(name: str, nlp: dict[str, ca.SX], settings: SolverSettings) -> ca.Function:
+def make_ipopt(name: str, nlp: dict[str, ca.SX], settings: SolverSettings) -> ca.Function:
     """An Ipopt ``nlpsol`` for the NLP ``{x, p, f, g}``."""
     return ca.nlpsol(name, "ipopt", nlp, settings.ipopt_options())
 
 
+def make_sqp(
+    name: str,
+    nlp: dict[str, ca.SX],
+    settings: SolverSettings,
+    structure: tuple[list[int], list[int], list[int]],
+    hessian: ca.Function,
+    quick: bool = False,
+) -> ca.Function:
+    """An SQP (HPIPM) ``nlpsol`` for a stage-structured NLP ``{x, p, f, g}``."""
+    options = settings.sqp_options(structure, hessian, quick)
+    return ca.nlpsol(name, "sqpmethod", nlp, options)
+
+
 def solve(
     solver: ca.Function,
-    x0: np.ndarray,
-    p: np.ndarray,
-    lbx: np.ndarray,
-    ubx: np.ndarray,
-    lbg: np.ndarray,
-    ubg: np.ndarray,
-    lam_x0: np.ndarray | None = None,
-    lam_g0: np.ndarray | None = None,
+    method: str,
+    x0: ca.DM,
+    p: ca.DM,
+    bounds: tuple[ca.DM, ca.DM, ca.DM, ca.DM],
+    lam_x0: ca.DM | None = None,
+    lam_g0: ca.DM | None = None,
 ) -> NlpResult:
-    """Run the solver; a failure is a result with ``success=False``, not an exception."""
-    args: dict[str, Any] = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
-    if lam_x0 is not None and lam_g0 is not None:
-        args["lam_x0"] = lam_x0
-        args["lam_g0"] = lam_g0
+    """Run a solver; a failure is a result with ``success=False``, not an exception.
+
+    Args:
+        solver: an ``nlpsol``.
+        method: ``sqp``, ``sqp_quick`` or ``ipopt`` (how to read its statistics).
+        x0: primal guess.
+        p: parameters.
+        bounds: ``(lbx, ubx, lbg, ubg)``.
+        lam_x0: bound multipliers guess (with ``lam_g0``; zeros if not given).
+        lam_g0: constraint multipliers guess.
+    """
+    lbx, ubx, lbg, ubg = bounds
+    zero_x = ca.DM.zeros(x0.numel()) if lam_x0 is None else lam_x0
+    zero_g = ca.DM.zeros(lbg.numel()) if lam_g0 is None else lam_g0
     start = time.perf_counter()
     try:
-        out = solver(**args)
+        out = solver.call([x0, p, lbx, ubx, lbg, ubg, zero_x, zero_g])
     except RuntimeError as err:  # CasADi raises on evaluation errors (NaN in a function)
         elapsed = (time.perf_counter() - start) * 1e3
-        nan = np.full(len(x0), np.nan)
-        return NlpResult(f"Error: {err}".splitlines()[0], False, nan, np.inf, nan, nan, 0, elapsed)
+        nan = np.full(x0.numel(), np.nan)
+        status = f"Error: {err}".splitlines()[0]
+        return NlpResult(status, False, nan, np.inf, nan, nan, 0, elapsed, method)
     elapsed = (time.perf_counter() - start) * 1e3
     stats = solver.stats()
     status = str(stats.get("return_status", "unknown"))
-    x = np.asarray(out["x"]).ravel()
-    f = float(out["f"])
-    success = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(x))) and np.isfinite(f)
+    x = out[0].full().ravel()
+    f = float(out[1])
+    is_sqp = method in (SQP, SQP_QUICK)
+    converged = bool(stats.get("success")) if is_sqp else status in SUCCESS_STATUSES
+    success = converged and bool(np.all(np.isfinite(x))) and np.isfinite(f)
     return NlpResult(
         status=status,
         success=success,
         x=x,
         f=f,
-        lam_x=np.asarray(out["lam_x"]).ravel(),
-        lam_g=np.asarray(out["lam_g"]).ravel(),
+        lam_x=out[3].full().ravel(),
+        lam_g=out[4].full().ravel(),
         iterations=int(stats.get("iter_count", 0)),
         solve_ms=elapsed,
+        method=method,
     )

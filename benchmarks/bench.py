@@ -1,0 +1,567 @@
+"""The planning-time benchmark: the project's route against the reference, same problems.
+
+::
+
+    python -m benchmarks.bench [--json] [--quick] [--planners branch,robust] [--workers 2]
+    sumo-branch bench [--json] [--quick]            # the same
+
+It replays the recorded planning problems (:mod:`benchmarks.problems`: every observation
+of closed-loop episodes of each scenario, in order, so warm starts are realistic) and
+reports, per scenario and planner:
+
+- for the **default** route (the project's planner) and the **reference** route
+  (:mod:`benchmarks.reference`: ``Opti`` + default Ipopt, rebuilt every cycle): the
+  median, 95th percentile and maximum planning-cycle time (the whole ``plan()`` call:
+  tree set-up, order selection, solves, fallback), the solver iterations, the failures
+  (fallback plans, and cycles whose answer differs from the tight solution), and the
+  largest difference in first input and in cost from the tight-tolerance solution of
+  the same problem (:func:`benchmarks.reference.tight_solution`);
+- the ratio reference / default, cycle by cycle on the cycles both ran (median of the
+  ratios);
+- the closed-loop real-time factor of one episode per scenario (Branch MPC, SUMO in the
+  loop) and the peak memory (``ru_maxrss``) of the worker that ran them.
+
+The default route is timed in this process, alone. The reference route is expensive
+(default Ipopt runs up to 3000 iterations on the infeasible combinations), so it runs on
+every ``--reference-every``-th cycle, with the tree state and warm starts of the
+default route at that cycle (so both solve the same problem from the same history), in
+``--workers`` worker processes (one solver thread each). The tight solutions of every
+cycle are computed in the workers too. ``--quick`` (CI) runs Branch MPC on one case per
+scenario, checks a few cycles against the tight solution and the reference on one: it
+asserts nothing about time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .problems import PROBLEM_DIR, Case, load_cases
+
+#: An answer matches the tight solution within these.
+U0_TOL_MPS2 = 1e-3
+COST_TOL_REL = 1e-4
+#: Planners benchmarked by default (all the tree MPCs).
+PLANNERS = ("branch", "robust", "prescient", "contingency")
+#: The targets of the issue (evaluated on the Branch MPC rows).
+TARGETS = {
+    "merge_median_ms": 10.0,
+    "merge_p95_ms": 40.0,
+    "intersection_median_ms": 5.0,
+    "traffic_light_median_ms": 5.0,
+    "ratio_min": 50.0,
+    "real_time_factor_min": 20.0,
+}
+QUICK_CASES = ("merge_keep", "intersection_cross", "traffic_light_red")
+
+
+@dataclass
+class CycleRecord:
+    """One planning cycle of one route."""
+
+    index: int
+    t_s: float
+    ms: float
+    iterations: int
+    fallback: bool
+    u0: float
+    cost: float
+    phase: str
+
+
+@dataclass
+class CaseRun:
+    """A route's replay of one case."""
+
+    case: str
+    scenario: str
+    planner: str
+    cycles: list[CycleRecord] = field(default_factory=list)
+
+
+# -- workers ----------------------------------------------------------------------------
+def _single_threaded() -> None:
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+
+
+def _record(index: int, t_s: float, plan: Any) -> CycleRecord:
+    cost = float(plan.cost) if math.isfinite(plan.cost) else float("nan")
+    return CycleRecord(
+        index,
+        t_s,
+        float(plan.solve_ms),
+        int(plan.info.get("iterations", 0)),
+        bool(plan.fallback),
+        float(plan.u0_mps2),
+        cost,
+        str(plan.info.get("phase", "")),
+    )
+
+
+def time_default(
+    case: Case, planner_name: str, limit: int | None = None, builds: dict[str, float] | None = None
+) -> CaseRun:
+    """Replay a case with the project's planner (built first, not timed) and time it.
+
+    Args:
+        case: the recorded case.
+        planner_name: the planner.
+        limit: replay only the first cycles.
+        builds: if given, the planner's construction time [s] is stored under the
+            scenario's name the first time (the problems are built once per process).
+    """
+    from sumo_branch.planners import make_planner
+    from sumo_branch.scenario import load_scenario
+
+    scenario = load_scenario(case.scenario)
+    start = time.perf_counter()
+    planner = make_planner(planner_name, scenario)
+    if builds is not None:
+        builds.setdefault(case.scenario, time.perf_counter() - start)
+    run = CaseRun(case.name, case.scenario, planner_name)
+    for index, observation in enumerate(case.observations[:limit]):
+        plan = planner.plan(observation)
+        run.cycles.append(_record(index, observation.t_s, plan))
+    return run
+
+
+def check_case(
+    task: tuple[str, str, list[int], list[int], int | None],
+) -> dict[str, Any]:
+    """Worker: tight solutions of a case's cycles, and the reference on some of them.
+
+    Args:
+        task: ``(case name, planner, cycles to check, cycles to run the reference on,
+            replay limit)``. The default route is replayed (untimed) to reproduce each
+            cycle's problem and its solutions.
+
+    Returns:
+        Per checked cycle the tight answer, per reference cycle its record.
+    """
+    _single_threaded()
+    from sumo_branch.planners import make_planner
+    from sumo_branch.planners.mpc import CONFIGS
+    from sumo_branch.planners.mpc.problem import AHEAD
+    from sumo_branch.scenario import load_scenario
+
+    from .problems import load_case
+    from .reference import ReferencePlanner, tight_solution
+
+    case_name, planner_name, check, reference_at, limit = task
+    case = load_case(PROBLEM_DIR / f"{case_name}.json")
+    scenario = load_scenario(case.scenario)
+    default = make_planner(planner_name, scenario)
+    reference = ReferencePlanner(scenario, CONFIGS[planner_name])
+    checks: dict[int, dict[str, Any]] = {}
+    references: dict[int, dict[str, Any]] = {}
+    wanted = set(check) | set(reference_at)
+    last = max(wanted) if wanted else -1
+    for index, observation in enumerate(case.observations[:limit]):
+        if index > last:
+            break
+        ref_record = None
+        if index in reference_at:
+            reference.sync_from(default)
+            ref_plan = reference.plan(observation)
+            ref_record = _record(index, observation.t_s, ref_plan)
+        plan = default.plan(observation)
+        if index not in wanted:
+            continue
+        cycle = default.last_cycle
+        starts: dict[tuple[str, ...], list[np.ndarray]] = {}
+        for orders, (t_warm, u) in default.warm_solutions().items():
+            if abs(t_warm - observation.t_s) < 1e-9:
+                starts.setdefault(orders, []).append(u)
+        if ref_record is not None:
+            for orders, u in reference.last_solutions.items():
+                starts.setdefault(orders, []).append(u)
+        answer = None
+        if cycle is not None:
+            guesses = {
+                orders: [default.order_guess(orders, cycle.tree.k_known, AHEAD)]
+                for orders in cycle.combinations
+            }
+            answer = tight_solution(default.spec, cycle, starts, guesses)
+        truth = {
+            "orders": None if answer is None or answer.orders is None else list(answer.orders),
+            "u0": None if answer is None else answer.u0,
+            "cost": None if answer is None else answer.cost,
+        }
+        checks[index] = {"truth": truth, "default": _record(index, observation.t_s, plan).__dict__}
+        if ref_record is not None:
+            references[index] = ref_record.__dict__
+    return {
+        "case": case_name,
+        "planner": planner_name,
+        "checks": checks,
+        "references": references,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def closed_loop(scenario_name: str) -> dict[str, Any]:
+    """Worker: one closed-loop episode with Branch MPC (planner built first, not timed)."""
+    _single_threaded()
+    from sumo_branch.cosim import run_episode
+    from sumo_branch.planners import make_planner
+    from sumo_branch.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    planner = make_planner("branch", scenario)
+    start = time.perf_counter()
+    result = run_episode(scenario, planner)
+    wall_s = time.perf_counter() - start
+    duration_s = float(result.summary["duration_s"])
+    return {
+        "scenario": scenario_name,
+        "planner": "branch",
+        "duration_s": duration_s,
+        "wall_s": wall_s,
+        "real_time_factor": duration_s / wall_s,
+        "planning_cycles": result.summary["planning_cycles"],
+        "fallbacks": result.summary["fallbacks"],
+        "collision": result.summary["collision"],
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+# -- statistics -------------------------------------------------------------------------
+def _matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool, float, float]:
+    """Whether a cycle's answer matches the tight solution; ``(ok, |du0|, dcost_rel)``."""
+    solved = not record["fallback"] and math.isfinite(record["cost"])
+    if truth["orders"] is None:
+        return (not solved), 0.0, 0.0
+    if not solved:
+        return False, math.inf, math.inf
+    du0 = abs(record["u0"] - truth["u0"])
+    dcost = abs(record["cost"] - truth["cost"]) / max(abs(truth["cost"]), 1.0)
+    return du0 <= U0_TOL_MPS2 and dcost <= COST_TOL_REL, du0, dcost
+
+
+def _route_stats(
+    records: Sequence[dict[str, Any]], truths: dict[tuple[str, int], dict[str, Any]]
+) -> dict[str, Any]:
+    ms = np.array([r["ms"] for r in records], dtype=float)
+    iterations = np.array([r["iterations"] for r in records], dtype=float)
+    checked = mismatches = 0
+    max_du0 = max_dcost = 0.0
+    for r in records:
+        truth = truths.get((r["case"], r["index"]))
+        if truth is None:
+            continue
+        ok, du0, dcost = _matches(r, truth)
+        checked += 1
+        mismatches += not ok
+        max_du0, max_dcost = max(max_du0, du0), max(max_dcost, dcost)
+    fallbacks = int(sum(r["fallback"] for r in records))
+    return {
+        "cycles": len(records),
+        "median_ms": float(np.median(ms)) if ms.size else None,
+        "p95_ms": float(np.percentile(ms, 95)) if ms.size else None,
+        "max_ms": float(ms.max()) if ms.size else None,
+        "iterations_median": float(np.median(iterations)) if ms.size else None,
+        "iterations_total": int(iterations.sum()),
+        "fallbacks": fallbacks,
+        "checked_cycles": checked,
+        "answer_mismatches": mismatches,
+        "failures": fallbacks + mismatches,
+        "max_du0_mps2": _finite(max_du0),
+        "max_dcost_rel": _finite(max_dcost),
+    }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def summarise(
+    default_runs: list[CaseRun],
+    checks: list[dict[str, Any]],
+    loops: list[dict[str, Any]],
+    settings: dict[str, Any],
+) -> dict[str, Any]:
+    """The benchmark's JSON document."""
+    truths: dict[tuple[str, str, int], dict[str, Any]] = {}
+    references: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for item in checks:
+        for index, check in item["checks"].items():
+            truths[(item["planner"], item["case"], int(index))] = check["truth"]
+        for index, record in item["references"].items():
+            references.setdefault((item["planner"], item["case"]), []).append(
+                {**record, "case": item["case"], "index": int(index)}
+            )
+    rows = []
+    by_key: dict[tuple[str, str], list[CaseRun]] = {}
+    for run in default_runs:
+        by_key.setdefault((run.scenario, run.planner), []).append(run)
+    for (scenario, planner), runs in sorted(by_key.items()):
+        default_records = [{**c.__dict__, "case": run.case} for run in runs for c in run.cycles]
+        planner_truths = {
+            (case, index): truth for (p, case, index), truth in truths.items() if p == planner
+        }
+        ref_records = [r for run in runs for r in references.get((planner, run.case), [])]
+        ratios = []
+        default_ms = {(r["case"], r["index"]): r["ms"] for r in default_records}
+        for r in ref_records:
+            base = default_ms.get((r["case"], r["index"]))
+            if base:
+                ratios.append(r["ms"] / base)
+        ref_stats = _route_stats(ref_records, planner_truths) if ref_records else None
+        rows.append(
+            {
+                "scenario": scenario,
+                "planner": planner,
+                "cases": [run.case for run in runs],
+                "default": _route_stats(default_records, planner_truths),
+                "reference": ref_stats,
+                "ratio_median": float(np.median(ratios)) if ratios else None,
+                "ratio_min": float(np.min(ratios)) if ratios else None,
+                "ratio_pairs": len(ratios),
+            }
+        )
+    document = {
+        "benchmark": "sumo_branch planning cycle",
+        "mode": settings["mode"],
+        "settings": settings,
+        "machine": _machine(),
+        "tolerances": {"u0_mps2": U0_TOL_MPS2, "cost_rel": COST_TOL_REL},
+        "results": rows,
+        "closed_loop": loops,
+        "peak_memory_mb": {
+            # the worker that ran the closed-loop episodes of every scenario (planners,
+            # their problems and SUMO): what a study worker needs
+            "worker": max((loop["peak_rss_mb"] for loop in loops), default=None),
+            # the benchmark process itself (all planners of every scenario)
+            "benchmark": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "checking_workers": max((item["peak_rss_mb"] for item in checks), default=None),
+        },
+    }
+    document["answers_match"] = all(
+        row["default"]["answer_mismatches"] == 0
+        and (row["reference"] is None or row["reference"]["answer_mismatches"] == 0)
+        for row in rows
+    )
+    document["targets"] = _targets(rows, loops)
+    return document
+
+
+def _targets(rows: list[dict[str, Any]], loops: list[dict[str, Any]]) -> dict[str, Any]:
+    branch = {row["scenario"]: row for row in rows if row["planner"] == "branch"}
+    out: dict[str, Any] = {}
+
+    def check(name: str, value: float | None, ok: bool) -> None:
+        out[name] = {"value": value, "met": bool(ok) if value is not None else None}
+
+    if "merge" in branch:
+        d = branch["merge"]["default"]
+        check("merge_median_ms<=10", d["median_ms"], d["median_ms"] <= TARGETS["merge_median_ms"])
+        check("merge_p95_ms<=40", d["p95_ms"], d["p95_ms"] <= TARGETS["merge_p95_ms"])
+    for scenario in ("intersection", "traffic_light"):
+        if scenario in branch:
+            median = branch[scenario]["default"]["median_ms"]
+            limit = TARGETS[f"{scenario}_median_ms"]
+            check(f"{scenario}_median_ms<=5", median, median <= limit)
+    for scenario, row in branch.items():
+        ratio = row["ratio_median"]
+        check(f"{scenario}_ratio>=50", ratio, ratio is not None and ratio >= TARGETS["ratio_min"])
+    for loop in loops:
+        rtf = loop["real_time_factor"]
+        check(
+            f"{loop['scenario']}_real_time_factor>=20", rtf, rtf >= TARGETS["real_time_factor_min"]
+        )
+    return out
+
+
+def _machine() -> dict[str, Any]:
+    import casadi
+
+    model = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": model,
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+
+
+# -- the run ----------------------------------------------------------------------------
+def run(
+    quick: bool = False,
+    planners: Sequence[str] = PLANNERS,
+    workers: int = 2,
+    reference_every: int = 10,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the benchmark and return its document (see the module docstring)."""
+    cases = load_cases()
+    if quick:
+        cases = [c for c in cases if c.name in QUICK_CASES]
+        planners = ("branch",)
+    settings = {
+        "mode": "quick" if quick else "full",
+        "planners": list(planners),
+        "cases": [c.name for c in cases],
+        "reference_every": reference_every,
+        "workers": workers,
+    }
+
+    def note(message: str) -> None:
+        if progress:
+            print(message, file=sys.stderr, flush=True)
+
+    default_runs = []
+    builds: dict[str, float] = {}
+    for planner_name in planners:
+        for case in cases:
+            run_ = time_default(case, planner_name, builds=builds)
+            default_runs.append(run_)
+            ms = np.array([c.ms for c in run_.cycles])
+            note(f"default {planner_name:<12} {case.name:<22} median {np.median(ms):7.2f} ms")
+    tasks = []
+    for planner_name in planners:
+        for number, case in enumerate(cases):
+            n = len(case.observations)
+            if quick:
+                reference_at = [_first_known(default_runs, planner_name, case.name)]
+                check = sorted({0, 2, reference_at[0]})
+            else:
+                offset = (5 + 3 * number) % reference_every
+                reference_at = list(range(offset, n, reference_every))
+                check = list(range(n))
+            tasks.append((case.name, planner_name, check, reference_at, None))
+    scenarios = sorted({c.scenario for c in cases})
+    with ProcessPoolExecutor(max_workers=1) as pool:  # a fresh worker, alone
+        loops = list(pool.map(closed_loop, scenarios))
+    for loop in loops:
+        loop["planner_build_s"] = builds.get(loop["scenario"])
+        note(f"closed loop {loop['scenario']:<14} real-time factor {loop['real_time_factor']:.1f}")
+    checks = []
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for item in pool.map(check_case, tasks):
+            note(f"checked {item['planner']:<12} {item['case']:<22} ({len(item['checks'])} cycles)")
+            checks.append(item)
+    return summarise(default_runs, checks, loops, settings)
+
+
+def _first_known(runs: list[CaseRun], planner: str, case: str) -> int:
+    """A cycle after the branch is known (cheap for the reference), else the last."""
+    for run_ in runs:
+        if run_.planner == planner and run_.case == case:
+            for cycle in run_.cycles:
+                if cycle.phase == "known":
+                    return cycle.index + 5
+            return len(run_.cycles) - 1
+    return 0
+
+
+def format_table(document: dict[str, Any]) -> str:
+    """The document's main figures as a plain-text table."""
+    lines = [
+        f"{'scenario':<14}{'planner':<13}{'route':<10}{'median':>9}{'p95':>9}{'max':>9}"
+        f"{'iters':>7}{'fail':>6}{'du0':>10}{'dcost':>10}{'ratio':>8}"
+    ]
+
+    def fmt(x: Any, spec: str) -> str:
+        return "-" if x is None else format(x, spec)
+
+    for row in document["results"]:
+        for route in ("default", "reference"):
+            stats = row[route]
+            if stats is None:
+                continue
+            ratio = fmt(row["ratio_median"], ".0f") if route == "reference" else ""
+            lines.append(
+                f"{row['scenario']:<14}{row['planner']:<13}{route:<10}"
+                f"{fmt(stats['median_ms'], '.2f'):>9}{fmt(stats['p95_ms'], '.1f'):>9}"
+                f"{fmt(stats['max_ms'], '.0f'):>9}{fmt(stats['iterations_median'], '.0f'):>7}"
+                f"{stats['failures']:>6}{fmt(stats['max_du0_mps2'], '.1e'):>10}"
+                f"{fmt(stats['max_dcost_rel'], '.1e'):>10}{ratio:>8}"
+            )
+    lines.append("")
+    for loop in document["closed_loop"]:
+        lines.append(
+            f"closed loop {loop['scenario']:<14} {loop['duration_s']:.0f} s simulated in "
+            f"{loop['wall_s']:.2f} s: real-time factor {loop['real_time_factor']:.1f} "
+            f"(planner built once per process in {fmt(loop['planner_build_s'], '.1f')} s)"
+        )
+    memory = document["peak_memory_mb"]
+    lines.append(
+        f"peak memory (ru_maxrss): closed-loop worker {fmt(memory['worker'], '.0f')} MB, "
+        f"benchmark process {fmt(memory['benchmark'], '.0f')} MB"
+    )
+    lines.append(f"answers match the tight solution: {document['answers_match']}")
+    for name, target in document["targets"].items():
+        met = {True: "met", False: "NOT met", None: "-"}[target["met"]]
+        lines.append(f"target {name}: {fmt(target['value'], '.2f')} {met}")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The benchmark's options (shared with ``sumo-branch bench``)."""
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--quick", action="store_true", help="a few problems (CI)")
+    parser.add_argument(
+        "--planners", default=",".join(PLANNERS), help="comma-separated (default: all)"
+    )
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument(
+        "--reference-every",
+        type=int,
+        default=10,
+        metavar="N",
+        help="run the reference on every N-th cycle (default 10)",
+    )
+    parser.add_argument("--out", type=Path, help="also write the JSON document here")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (``python -m benchmarks.bench``)."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    return run_from_args(args)
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Run with parsed options; prints the table (or ``--json``); returns the status."""
+    planners = [p for p in args.planners.split(",") if p]
+    document = run(
+        quick=args.quick,
+        planners=planners,
+        workers=args.workers,
+        reference_every=args.reference_every,
+    )
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+    if args.json:
+        print(json.dumps(document, allow_nan=False))
+    else:
+        print(format_table(document))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,430 @@
+"""Lower bounds on the cost of an order combination: a dual bound of a convex relaxation.
+
+For a combination the tree's objective is ``sum_j P_j J_j + tie`` (the tie regularisation
+is non-negative and dropped). With the observation ties kept as a substitution, the AV's
+inputs are an *independent-input* vector ``z`` (the shared inputs once, the free ones of
+each branch) and ``sum_j P_j J_j = Q(z) = z'Hz / 2 + g'z + c``, a strictly convex
+quadratic (the AV's speed and position are linear in its inputs). Relax the problem:
+
+- drop the input and speed bounds, the safety rows inside the prediction steps and the
+  terminal stopping rows;
+- replace each branch's safety rows at the step ends by their relaxation
+  (:mod:`.pruning`): linear bounds ``a_r'z >= b_r`` on the AV's position that every
+  feasible trajectory satisfies;
+- for an interaction-aware ``follow`` HV that the AV must get ahead of while it is still
+  ahead of the AV: the AV must *lead* it first, at some step ``L`` (``xi_A[L] >=
+  xi_H[L]``, the HV driving freely until then), no earlier than its greedy profile can
+  and no later than the free HV reaches the merge point (after that the AV would have to
+  be ``L_A + d`` ahead of an HV that has not reacted yet, so it would have led at the
+  step before). That is a disjunction over ``L``.
+
+Any ``lambda >= 0`` gives a lower bound on the relaxation's minimum (weak duality):
+``D(lambda) = Q(z0) + lambda'(b - A'z0) - lambda'G lambda / 2`` with ``z0`` the
+unconstrained minimiser and ``G = A H^-1 A'``; a projected gradient ascent on ``lambda``
+makes it tight, and every iterate is valid. A disjunction adds one row per option: with
+``lambda`` fixed, the best multiplier of the extra row adds ``max(0, b_L - a_L'z)^2 /
+(2 a_L'H^-1 a_L)`` at the primal point ``z`` of ``lambda``, and the bound is the smallest
+over the options. With decision-model probabilities (``P_cross`` depends on the AV's
+state) the objective is ``P Q_cross + (1 - P) Q_stop`` with ``P`` within the range the
+model allows at the HV's (fixed) state at the branching step; the bound is the smaller
+of the two ends'. Because the relaxation's feasible set contains the combination's, the
+bound holds for *every* feasible point of the combination, in particular for whatever a
+local solver would return for it: a combination whose bound exceeds the cost of one
+already solved cannot win and is not solved.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ...models.decision import ct_stop
+from ...models.sym import sigmoid
+from ...tree import ScenarioTree
+from .problem import AHEAD, SAFETY_MARGIN_M, Orders, ProblemSpec
+from .pruning import FREE_M, OrderRelaxations
+
+#: A bound must exceed the incumbent by this (relative, absolute) to prune: covers the
+#: solvers' tolerances on both values and rounding in the bound.
+BOUND_SLACK = (1e-5, 1e-6)
+#: Projected-gradient iterations of the dual ascent (each one a small matrix-vector).
+DUAL_ITERATIONS = 400
+#: The bound is evaluated (and the ascent may stop) every this many iterations.
+CHECK_EVERY = 25
+#: ... and given up when it gained less than this fraction of the distance left to the
+#: incumbent since the last evaluation (any iterate is a valid bound; this only decides
+#: when solving the combination is cheaper than tightening its bound).
+STALL_FRACTION = 0.02
+
+
+def prunes(bound: float, incumbent: float) -> bool:
+    """The bound proves a combination no better than the incumbent's cost."""
+    relative, absolute = BOUND_SLACK
+    return bound > incumbent + relative * abs(incumbent) + absolute
+
+
+@functools.lru_cache(maxsize=8)
+def _branch_maps(n: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear maps of one branch's inputs ``u_0..u_{N-1}``.
+
+    Returns:
+        ``S_v`` (speed at ``k = 0..N-1`` minus ``v_0``), ``S_x`` (position at ``k = 1..N``
+        minus ``xi_0 + v_0 k dt``) and the difference matrix ``D`` (``u_k - u_{k-1}``).
+    """
+    k = np.arange(n)[:, None]
+    i = np.arange(n)[None, :]
+    speed = np.where(i < k, dt, 0.0)
+    steps = np.arange(1, n + 1)[:, None]
+    position = np.where(i < steps, dt * dt * (steps - i - 0.5), 0.0)
+    difference = np.eye(n) - np.eye(n, k=-1)
+    return speed, position, difference
+
+
+@functools.lru_cache(maxsize=8)
+def _branch_quadratic(
+    n: int, dt: float, q_v: float, r_u: float, r_j: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One branch's cost ``J(u)`` per unit weight: its Hessian and the two gradient terms.
+
+    ``J = dt sum_k q_v (v_k - v_ref)^2 + r_u u_k^2 + r_j ((u_k - u_{k-1}) / dt)^2`` with
+    ``v = v_0 + S_v u`` and ``u_{-1}`` the previous input: ``J = u'Hu / 2 + g'u + c`` with
+    ``g = (v_0 - v_ref) g_v + u_prev g_j``.
+    """
+    speed, _position, difference = _branch_maps(n, dt)
+    hessian = (
+        2.0
+        * dt
+        * (q_v * speed.T @ speed + r_u * np.eye(n) + (r_j / dt**2) * difference.T @ difference)
+    )
+    g_v = 2.0 * dt * q_v * speed.T @ np.ones(n)
+    first = np.zeros(n)
+    first[0] = -1.0 / dt
+    g_j = 2.0 * dt * r_j * (difference / dt).T @ first
+    return hessian, g_v, g_j
+
+
+def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` by matrix-vector products.
+
+    The matrices here are small (about 100 x 100); a multi-threaded BLAS matrix product
+    can take 100 times longer than this on a loaded machine, a matrix-vector product is
+    never threaded.
+    """
+    if b.ndim == 1:
+        return a @ b
+    out = np.empty((a.shape[0], b.shape[1]))
+    for column in range(b.shape[1]):
+        out[:, column] = a @ b[:, column]
+    return out
+
+
+class CombinationBounds:
+    """Lower bounds of one cycle's combinations (see the module docstring).
+
+    Args:
+        spec: the tree problem's spec.
+        tree: the cycle's scenario tree.
+        values: the cycle's named parameter values.
+        relaxations: the cycle's branch relaxations.
+    """
+
+    def __init__(
+        self,
+        spec: ProblemSpec,
+        tree: ScenarioTree,
+        values: Mapping[str, Any],
+        relaxations: OrderRelaxations,
+    ) -> None:
+        self.spec = spec
+        self.relaxations = relaxations
+        n, n_br, dt = spec.n_steps, spec.n_branches, spec.dt_s
+        x0_a = np.asarray(values["x0_a"], dtype=float).ravel()
+        self._x_free = x0_a[0] + x0_a[1] * dt * np.arange(1, n + 1)  # zero-input positions
+        # independent inputs: the anchor's input at every step, an untied branch's own
+        index = np.empty((n, n_br), dtype=int)
+        count = 0
+        for k in range(n):
+            index[k, tree.anchor] = count
+            count += 1
+            for j in range(n_br):
+                if j == tree.anchor:
+                    continue
+                if tree.tied[k, j]:
+                    index[k, j] = index[k, tree.anchor]
+                else:
+                    index[k, j] = count
+                    count += 1
+        self.n_z = count
+        self._index = index
+        _speed, position, _difference = _branch_maps(n, dt)
+        self._position = []
+        for j in range(n_br):  # the branch's positions as rows over z
+            rows = np.zeros((n, count))
+            np.add.at(rows.T, index[:, j], position.T)
+            self._position.append(rows)
+        self._cases = [
+            self._quadratic(weights, x0_a[1], values)
+            for weights in self._weight_cases(tree, values)
+        ]
+        self._cache: dict[Orders, tuple[float, bool]] = {}
+        self._rows: dict[tuple[int, str], tuple[_Rows, _Rows | None]] = {}
+
+    # -- set-up -------------------------------------------------------------------------
+    def _weight_cases(self, tree: ScenarioTree, values: Mapping[str, Any]) -> list[np.ndarray]:
+        """The branch weights to bound with: fixed, or both ends of ``P_cross``'s range."""
+        if not tree.from_model:
+            return [np.asarray(tree.probability, dtype=float)]
+        low, high = self._crossing_range(tree, values)
+        cross = self.spec.branches.index("cross")
+        cases = []
+        for p in (low, high):
+            weights = np.full(self.spec.n_branches, 1.0 - p)
+            weights[cross] = p
+            cases.append(weights)
+        return cases
+
+    def _crossing_range(self, tree: ScenarioTree, values: Mapping[str, Any]) -> tuple[float, float]:
+        """``P_cross`` bounds given the HV's state at the branching step.
+
+        ``P_cross = w s(a CT_cross) + (1 - w) s(b CT_stop)``: ``CT_stop`` depends only on
+        the HV, whose state at the branching step is fixed (the intersection's HV policies
+        do not react to the AV), and ``s(.)`` is in ``(0, 1)``.
+        """
+        decision = self.spec.decision
+        assert decision is not None
+        hv = self.relaxations.free_human(0)
+        k = min(tree.k_branch, self.spec.n_steps)
+        stop = float(sigmoid(decision.b_per_s * ct_stop(-hv.xi[k], hv.v[k], decision)))
+        return (1.0 - decision.w) * stop, decision.w + (1.0 - decision.w) * stop
+
+    def _quadratic(self, weights: np.ndarray, v0: float, values: Mapping[str, Any]) -> _Quadratic:
+        """``sum_j P_j J_j`` as a quadratic over ``z`` (the branches' costs scattered)."""
+        spec = self.spec
+        cost = spec.weights
+        hessian_u, g_v, g_j = _branch_quadratic(
+            spec.n_steps, spec.dt_s, cost.q_v, cost.r_u, cost.r_j
+        )
+        gradient_u = (v0 - float(values["v_ref"])) * g_v + float(values["u_prev"]) * g_j
+        dt = spec.dt_s
+        u_prev = float(values["u_prev"])
+        constant_u = dt * (
+            cost.q_v * spec.n_steps * (v0 - float(values["v_ref"])) ** 2
+            + cost.r_j * (u_prev / dt) ** 2
+        )
+        hessian = np.zeros((self.n_z, self.n_z))
+        gradient = np.zeros(self.n_z)
+        constant = 0.0
+        for j, weight in enumerate(weights):
+            if weight <= 0.0:
+                continue
+            index = self._index[:, j]
+            np.add.at(hessian, (index[:, None], index[None, :]), weight * hessian_u)
+            np.add.at(gradient, index, weight * gradient_u)
+            constant += weight * constant_u
+        return _Quadratic(hessian, gradient, constant)
+
+    # -- bounds -------------------------------------------------------------------------
+    def of(self, orders: Orders) -> float:
+        """The combination's lower bound (``-inf`` when nothing can be said)."""
+        if orders not in self._cache or not self._cache[orders][1]:
+            self._cache[orders] = (self._bound(orders, None), True)
+        return self._cache[orders][0]
+
+    def exceeds(self, orders: Orders, incumbent: float) -> bool:
+        """The bound proves ``orders`` no better than a combination of cost ``incumbent``.
+
+        Stops the dual ascent as soon as the bound is high enough.
+        """
+        if orders in self._cache:
+            value, complete = self._cache[orders]
+            if complete or prunes(value, incumbent):
+                return prunes(value, incumbent)
+        relative, absolute = BOUND_SLACK
+        threshold = incumbent + relative * abs(incumbent) + absolute
+        value = self._bound(orders, threshold)
+        self._cache[orders] = (value, value <= threshold)
+        return prunes(value, incumbent)
+
+    def value(self, orders: Orders) -> float:
+        """The bound computed so far for ``orders`` (``-inf`` if none)."""
+        return self._cache.get(orders, (float("-inf"), False))[0]
+
+    def _bound(self, orders: Orders, threshold: float | None) -> float:
+        keys = list(enumerate(orders))
+        return min(case.bound(keys, self._branch_rows, threshold) for case in self._cases)
+
+    def _branch_rows(self, j: int, order: str) -> tuple[_Rows, _Rows | None]:
+        """Branch ``j``'s hard rows ``A z >= b`` under ``order``, and its disjunction."""
+        key = (j, order)
+        if key not in self._rows:
+            relaxation = self.relaxations.get(j, order)
+            lower, upper = relaxation.lower_m[:, -1], relaxation.upper_m[:, -1]
+            position = self._position[j]
+            low, high = lower > -FREE_M, upper < FREE_M
+            a = np.vstack([position[low], -position[high]])
+            b = np.concatenate([lower[low] - self._x_free[low], self._x_free[high] - upper[high]])
+            options = self._lead_options(j) if order == AHEAD else None
+            self._rows[key] = (_Rows(a, b), options)
+        return self._rows[key]
+
+    def _lead_options(self, j: int) -> _Rows | None:
+        """``xi_A[L] >= xi_H[L]`` for every step ``L`` at which the AV may first lead.
+
+        ``None`` when no disjunction applies (the HV does not react, or the AV may lead
+        already); an option with zero rows stands for "never needs to lead".
+        """
+        relaxations = self.relaxations
+        spec = self.spec
+        if not relaxations.reacts(j, AHEAD) or relaxations.relaxed(j):
+            return None
+        n, dt = spec.n_steps, spec.dt_s
+        free = relaxations.free_human(j)
+        first = relaxations.first_lead(j)
+        if first is None or first == 0:
+            return None
+        tol = relaxations.tolerance
+        passed = [
+            k * dt + dt * (m + 1) / spec.substeps
+            for k in range(n)
+            for m in range(spec.substeps)
+            if free.position(k, dt * (m + 1) / spec.substeps) + SAFETY_MARGIN_M > tol
+        ]
+        gap_m = spec.ego_length_m + spec.d_safe_m + SAFETY_MARGIN_M - tol
+        if not passed:
+            last = n  # the HV never reaches the merge point: leading is optional
+        elif float(np.max(free.v)) * dt < gap_m:
+            last = min(n, int(np.ceil(passed[0] / dt - 1e-9)))
+        else:  # the argument for the latest lead needs the HV slower than that
+            return None
+        steps = np.arange(first, last + 1)
+        if steps.size == 0:
+            return None
+        a = self._position[j][steps - 1]
+        b = free.xi[steps] - self._x_free[steps - 1]
+        options = _Rows(a, b)
+        options.optional = not passed
+        return options
+
+
+class _Rows:
+    """Rows ``A z >= b`` (for a disjunction: one option per row)."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
+        self.a = a
+        self.b = b
+        self.optional = False
+
+
+class _Quadratic:
+    """``Q(z) = z'Hz / 2 + g'z + c`` with its unconstrained minimum."""
+
+    def __init__(self, hessian: np.ndarray, gradient: np.ndarray, constant: float) -> None:
+        # Inputs with no cost (a branch of weight 0) are free: rows that involve them can
+        # always be satisfied and are dropped.
+        self.active = np.diag(hessian) > 0.0
+        h = hessian[np.ix_(self.active, self.active)]
+        # the inverse by CasADi's LAPACK (single-threaded, unlike NumPy's on a busy host)
+        self.inverse = np.asarray(
+            ca.solve(ca.DM(h), ca.DM.eye(h.shape[0]), "lapackqr"), dtype=float
+        )
+        self.inverse = 0.5 * (self.inverse + self.inverse.T)
+        g = gradient[self.active]
+        self.z0 = -(self.inverse @ g)
+        self._blocks: dict[tuple[int, str], tuple[Any, ...]] = {}
+        self.v0 = float(0.5 * self.z0 @ (h @ self.z0) + g @ self.z0 + constant)
+
+    def _solve(self, rhs: np.ndarray) -> np.ndarray:
+        """``H^-1 rhs`` (``rhs`` may have no columns)."""
+        if rhs.size == 0:
+            return np.zeros(rhs.shape)
+        return _matmul(self.inverse, rhs)
+
+    def _usable(self, a: np.ndarray) -> np.ndarray:
+        return ~np.any(a[:, ~self.active] != 0.0, axis=1)
+
+    def bound(
+        self,
+        keys: list[tuple[int, str]],
+        rows_of: Any,
+        threshold: float | None,
+    ) -> float:
+        """The dual bound of the branches' hard rows, raised by the strongest disjunction.
+
+        Args:
+            keys: ``(branch, order)`` of the combination.
+            rows_of: ``(branch, order) -> (hard rows, disjunction or None)``.
+            threshold: stop as soon as the bound exceeds this (``None``: run to the end).
+        """
+        blocks = [self._block(key, rows_of) for key in keys]
+        a = np.vstack([block[0] for block in blocks])
+        h_inv_at = np.hstack([block[1] for block in blocks])
+        b = np.concatenate([block[2] for block in blocks])
+        options = [block[3] for block in blocks if block[3] is not None]
+        if not a.shape[0]:
+            return self.v0 + self._disjunctions(self.z0, options)
+        gram = _matmul(a, h_inv_at)
+        residual = b - a @ self.z0
+        best = previous = -np.inf
+        for multipliers in _dual_ascent(gram, residual):
+            value = self.v0 + multipliers @ residual - 0.5 * multipliers @ gram @ multipliers
+            z = self.z0 + h_inv_at @ multipliers
+            best = max(best, float(value + self._disjunctions(z, options)))
+            if threshold is not None:
+                if best > threshold:
+                    break
+                # hopeless: the bound creeps towards the threshold too slowly to reach it
+                if best - previous < STALL_FRACTION * (threshold - best):
+                    break
+            previous = best
+        return best
+
+    def _block(self, key: tuple[int, str], rows_of: Any) -> tuple[Any, ...]:
+        """A branch's usable rows on the costed inputs, ``H^-1 A'``, ``b``, its options."""
+        if key not in self._blocks:
+            rows, disjunction = rows_of(*key)
+            keep = self._usable(rows.a)
+            a = rows.a[keep][:, self.active]
+            option = None
+            if disjunction is not None and not disjunction.optional:
+                if self._usable(disjunction.a).all():
+                    a_l = disjunction.a[:, self.active]
+                    curvature = np.einsum("ij,ji->i", a_l, self._solve(a_l.T))
+                    option = (a_l, disjunction.b, curvature)
+            self._blocks[key] = (a, self._solve(a.T), rows.b[keep], option)
+        return self._blocks[key]
+
+    @staticmethod
+    def _disjunctions(z: np.ndarray, options: list[tuple[np.ndarray, ...]]) -> float:
+        """The strongest disjunction's increase of the bound at the primal point ``z``."""
+        extra = 0.0
+        for a_l, b_l, curvature in options:
+            violation = np.maximum(0.0, b_l - a_l @ z)
+            extra = max(extra, float(np.min(violation * violation / (2.0 * curvature))))
+        return extra
+
+
+def _dual_ascent(gram: np.ndarray, residual: np.ndarray) -> Iterator[np.ndarray]:
+    """Iterates towards ``argmax_{lambda >= 0} lambda'r - lambda'G lambda / 2`` (FISTA).
+
+    Yields every ``CHECK_EVERY``-th iterate and the last one. Every iterate is feasible
+    (``>= 0``), so its dual value is a valid bound however far from the maximum it is.
+    """
+    lipschitz = float(np.max(np.sum(np.abs(gram), axis=1)))
+    lam = np.zeros_like(residual)
+    if lipschitz <= 0.0:
+        yield lam
+        return
+    step = 1.0 / lipschitz
+    y = lam.copy()
+    t = 1.0
+    for iteration in range(1, DUAL_ITERATIONS + 1):
+        new = np.maximum(0.0, y + step * (residual - gram @ y))
+        t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        y = new + ((t - 1.0) / t_new) * (new - lam)
+        lam, t = new, t_new
+        if iteration % CHECK_EVERY == 0 or iteration == DUAL_ITERATIONS:
+            yield lam

@@ -1,0 +1,103 @@
+"""The benchmark's quick mode: it runs, its JSON has the documented structure, and the
+answers of both routes match the tight-tolerance solutions (nothing about time)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from benchmarks import bench
+from benchmarks.problems import PROBLEM_DIR, load_cases, observation_from_dict, observation_to_dict
+
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+
+ROUTE_KEYS = {
+    "cycles",
+    "median_ms",
+    "p95_ms",
+    "max_ms",
+    "iterations_median",
+    "iterations_total",
+    "fallbacks",
+    "checked_cycles",
+    "answer_mismatches",
+    "failures",
+    "max_du0_mps2",
+    "max_dcost_rel",
+}
+
+
+def test_recorded_problems_cover_every_branch() -> None:
+    cases = load_cases()
+    assert {(c.scenario, c.branch) for c in cases} == {
+        ("merge", "fast"),
+        ("merge", "keep"),
+        ("merge", "slow"),
+        ("intersection", "cross"),
+        ("intersection", "stop"),
+        ("traffic_light", "red"),
+        ("traffic_light", "green"),
+    }
+    for case in cases:
+        assert len(case.observations) >= 50
+        assert (PROBLEM_DIR / f"{case.name}.json").stat().st_size < 100_000
+        first = case.observations[0]
+        assert observation_from_dict(observation_to_dict(first)) == first
+
+
+@pytest.fixture(scope="module")
+def quick() -> dict:
+    return bench.run(quick=True, workers=2, progress=False)
+
+
+def test_quick_json_structure(quick: dict) -> None:
+    document = json.loads(json.dumps(quick, allow_nan=False))  # one JSON object, no NaN
+    for key in (
+        "mode",
+        "settings",
+        "machine",
+        "tolerances",
+        "results",
+        "closed_loop",
+        "peak_memory_mb",
+        "answers_match",
+        "targets",
+    ):
+        assert key in document, key
+    assert document["mode"] == "quick"
+    assert {row["scenario"] for row in document["results"]} == {
+        "merge",
+        "intersection",
+        "traffic_light",
+    }
+    for row in document["results"]:
+        assert row["planner"] == "branch"
+        assert set(row["default"]) == ROUTE_KEYS
+        assert set(row["reference"]) == ROUTE_KEYS
+        assert row["default"]["cycles"] >= 50 and row["reference"]["cycles"] >= 1
+        assert row["ratio_pairs"] >= 1 and row["ratio_median"] > 1.0
+    assert {loop["scenario"] for loop in document["closed_loop"]} == {
+        "merge",
+        "intersection",
+        "traffic_light",
+    }
+    for loop in document["closed_loop"]:
+        assert loop["real_time_factor"] > 0.0 and not loop["collision"]
+    assert document["peak_memory_mb"]["worker"] > 0.0
+    assert "merge_p95_ms<=40" in document["targets"]
+    assert bench.format_table(document).count("\n") > 5
+
+
+def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
+    assert quick["answers_match"]
+    tolerances = quick["tolerances"]
+    for row in quick["results"]:
+        for route in ("default", "reference"):
+            stats = row[route]
+            assert stats["checked_cycles"] >= 1
+            assert stats["answer_mismatches"] == 0, (row["scenario"], route)
+            assert stats["max_du0_mps2"] <= tolerances["u0_mps2"]
+            assert stats["max_dcost_rel"] <= tolerances["cost_rel"]
+            assert not math.isnan(stats["median_ms"])
