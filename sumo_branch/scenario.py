@@ -395,21 +395,40 @@ def _check_probabilities(probabilities: Mapping[str, float], field: str) -> None
         raise ValueError(f"{field}: probabilities sum to {total:g}, not 1")
 
 
-def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A shipped scenario name (``merge``) or a path to a ``.toml`` file."""
+def resolve_named_toml(
+    name_or_path: str | Path, directory: Path, kind: str, error: type[ScenarioError]
+) -> Path:
+    """A shipped name (a ``.toml`` in ``directory``) or a path to a ``.toml`` file.
+
+    Args:
+        name_or_path: ``merge`` or ``path/to/file.toml``.
+        directory: where the shipped files are.
+        kind: ``scenario`` or ``study``, for the message.
+        error: the error class to raise.
+    """
     candidate = Path(name_or_path)
     if candidate.suffix == ".toml" or candidate.exists():
         return candidate
-    shipped = SCENARIOS_DIR / f"{name_or_path}.toml"
+    shipped = directory / f"{name_or_path}.toml"
     if shipped.exists():
         return shipped
-    names = ", ".join(shipped_scenarios()) or "none found"
-    raise ScenarioError(candidate, None, f"no such scenario file or shipped name ({names})")
+    names = ", ".join(shipped_names(directory)) or "none found"
+    raise error(candidate, None, f"no such {kind} file or shipped name ({names})")
+
+
+def shipped_names(directory: Path) -> list[str]:
+    """Names of the ``.toml`` files in ``directory``."""
+    return sorted(p.stem for p in directory.glob("*.toml"))
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A shipped scenario name (``merge``) or a path to a ``.toml`` file."""
+    return resolve_named_toml(name_or_path, SCENARIOS_DIR, "scenario", ScenarioError)
 
 
 def shipped_scenarios() -> list[str]:
     """Names of the scenarios in ``scenarios/``."""
-    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+    return shipped_names(SCENARIOS_DIR)
 
 
 def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:

@@ -38,7 +38,15 @@ from typing import Annotated, Any
 import tomllib
 from pydantic import Field, ValidationError, field_validator
 
-from ..scenario import REPO_ROOT, Scenario, ScenarioError, _Settings, load_scenario
+from ..scenario import (
+    REPO_ROOT,
+    Scenario,
+    ScenarioError,
+    _Settings,
+    load_scenario,
+    resolve_named_toml,
+    shipped_names,
+)
 
 STUDIES_DIR = REPO_ROOT / "studies"
 
@@ -246,19 +254,12 @@ class Study:
 
 def resolve_study_path(name_or_path: str | Path) -> Path:
     """A shipped study name (``smoke``) or a path to a ``.toml`` file."""
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.exists():
-        return candidate
-    shipped = STUDIES_DIR / f"{name_or_path}.toml"
-    if shipped.exists():
-        return shipped
-    names = ", ".join(shipped_studies()) or "none found"
-    raise StudyError(candidate, None, f"no such study file or shipped name ({names})")
+    return resolve_named_toml(name_or_path, STUDIES_DIR, "study", StudyError)
 
 
 def shipped_studies() -> list[str]:
     """Names of the studies in ``studies/``."""
-    return sorted(p.stem for p in STUDIES_DIR.glob("*.toml"))
+    return shipped_names(STUDIES_DIR)
 
 
 def load_study_file(name_or_path: str | Path, *, check_planners: bool = True) -> Study:
