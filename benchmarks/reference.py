@@ -435,8 +435,29 @@ class TightAnswer:
 
 #: Ipopt settings of the tight solution (on the project's NLP of the cycle).
 TIGHT_SETTINGS = SolverSettings(
-    method=IPOPT, tol=1e-10, acceptable_tol=1e-9, max_iter=200, max_cpu_time_s=60.0, mu_init=0.1
+    method=IPOPT, tol=1e-10, acceptable_tol=1e-9, max_iter=300, max_cpu_time_s=60.0, mu_init=0.1
 )
+#: ... and, from a route's solution, options that keep Ipopt at that point (a tiny barrier
+#: and no push into the interior): an interior-point method started with the default
+#: barrier leaves a non-smooth local minimum for another basin.
+POLISH_OPTIONS: dict[str, Any] = {
+    "ipopt.mu_init": 1e-8,
+    "ipopt.mu_strategy": "monotone",
+    "ipopt.bound_push": 1e-10,
+    "ipopt.bound_frac": 1e-10,
+    "ipopt.slack_bound_push": 1e-10,
+    "ipopt.slack_bound_frac": 1e-10,
+}
+_POLISHERS: dict[tuple[ProblemSpec, Orders], ca.Function] = {}
+
+
+def _polisher(spec: ProblemSpec, orders: Orders) -> ca.Function:
+    key = (spec, orders)
+    if key not in _POLISHERS:
+        problem = tree_problem(spec, orders, TIGHT_SETTINGS)
+        options = {**TIGHT_SETTINGS.ipopt_options(), **POLISH_OPTIONS}
+        _POLISHERS[key] = ca.nlpsol(f"polish_{'_'.join(orders)}", "ipopt", problem.nlp, options)
+    return _POLISHERS[key]
 
 
 def tight_solution(
@@ -450,7 +471,9 @@ def tight_solution(
     Every combination of the cycle is solved (no pruning, no bounds, the whole tree even
     once the branch is known), as the tree NLP of :mod:`sumo_branch.planners.mpc.problem`
     with Ipopt at a tolerance of 1e-10 (the reference route, on the cycles it runs,
-    checks that the project's NLP and the paper's ``Opti`` form agree).
+    checks that the project's NLP and the paper's ``Opti`` form agree): from the routes'
+    solutions both polished in place (:data:`POLISH_OPTIONS`) and with the default
+    barrier, from the order-aware guesses with the default barrier.
 
     Args:
         spec: the tree problem's constants.
@@ -459,12 +482,23 @@ def tight_solution(
             routes' solutions).
         order_guesses: per combination, further guesses (the order-aware ones).
     """
+    from sumo_branch.planners.mpc.solver import solve as run_solver
+
     best: tuple[Orders, float, float] | None = None
     solves = 0
     for orders in cycle.combinations:
         problem = tree_problem(spec, orders, TIGHT_SETTINGS)
-        for u in [*starts.get(orders, ()), *order_guesses.get(orders, ())]:
-            result = problem.solve(cycle.p, problem.rollout(u, cycle.p), IPOPT)
+        runs = [(u, True) for u in starts.get(orders, ())]
+        runs += [(u, False) for u in (*starts.get(orders, ()), *order_guesses.get(orders, ()))]
+        for u, polish in runs:
+            x0 = problem.rollout(u, cycle.p)
+            if polish:
+                result = run_solver(_polisher(spec, orders), IPOPT, x0, cycle.p, problem.bounds)
+                if result.success:
+                    violation = problem.violation(result.x, cycle.p)
+                    result = result.checked(violation, TIGHT_SETTINGS.feasibility_tol)
+            else:
+                result = problem.solve(cycle.p, x0, IPOPT)
             solves += 1
             if not result.success:
                 continue

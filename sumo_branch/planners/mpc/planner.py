@@ -309,35 +309,78 @@ class TreeMpcPlanner:
             queue = [self._best_orders, *sorted(queue, key=self._last_cost)]
         elif len(queue) > 1:
             queue.sort(key=bound.of)
+        every = self.solver_settings.rescue_every_combination
+        unsolved: list[Orders] = []
         for orders in queue:
             if best is not None and bound.exceeds(orders, best[1].f):
                 status = f"bounded: {bound.value(orders):.6g} >= {best[1].f:.6g}"
                 entries[orders] = _entry(orders, status, None, 0, 0, 0.0, "none")
                 continue
-            result, prediction, entry = self._solve_combination(orders, observation, cycle)
-            entries[orders] = entry
-            if result is None or not result.success:
+            if every or orders == self._best_orders:
+                methods = "sqp+ipopt"
+            else:  # without an incumbent from last cycle, the long SQP tries too
+                methods = SQP if self._best_orders is None else SQP_QUICK
+            best, solved = self._try(orders, observation, cycle, best, entries, methods)
+            if not solved:
+                unsolved.append(orders)
+        if best is None:  # SQP solved nothing: the Ipopt rescue, in the same order
+            for orders in unsolved:
+                if orders == self._best_orders and not every:
+                    continue  # it had its Ipopt attempt
+                if best is not None and bound.exceeds(orders, best[1].f):
+                    continue
+                first = entries[orders]
+                best, _ = self._try(orders, observation, cycle, best, entries, IPOPT)
+                entries[orders] = _merged(first, entries[orders])
+        for orders in unsolved:
+            if entries[orders]["cost"] is None:
                 self._warm.pop(orders, None)
                 self._failed.add(orders)
                 self._costs.pop(orders, None)
-                continue
-            assert prediction is not None
-            self._failed.discard(orders)
-            self._warm[orders] = (observation.t_s, prediction.u)
-            self._costs[orders] = float(result.f)
-            if best is None or result.f < best[1].f:
-                best = (orders, result, prediction)
         self._best_orders = None if best is None else best[0]
         return best, [entries[orders] for orders in cycle.combinations]
+
+    def _try(
+        self,
+        orders: Orders,
+        observation: Observation,
+        cycle: Cycle,
+        best: tuple[Orders, NlpResult, Prediction] | None,
+        entries: dict[Orders, dict[str, Any]],
+        methods: str,
+    ) -> tuple[tuple[Orders, NlpResult, Prediction] | None, bool]:
+        """Solve one combination and record it: the cycle's best so far, and if it solved.
+
+        A failure's bookkeeping (warm start dropped) is left to the caller, which may
+        still try Ipopt from that warm start.
+        """
+        result, prediction, entry = self._solve_combination(orders, observation, cycle, methods)
+        entries[orders] = entry
+        if result is None or not result.success:
+            return best, False
+        assert prediction is not None
+        self._failed.discard(orders)
+        self._warm[orders] = (observation.t_s, prediction.u)
+        self._costs[orders] = float(result.f)
+        if best is None or result.f < best[1].f:
+            return (orders, result, prediction), True
+        return best, True
 
     def _last_cost(self, orders: Orders) -> float:
         """The combination's cost when it was last solved (``inf``: never, or it failed)."""
         return self._costs.get(orders, float("inf"))
 
     def _solve_combination(
-        self, orders: Orders, observation: Observation, cycle: Cycle
+        self, orders: Orders, observation: Observation, cycle: Cycle, methods: str = "sqp+ipopt"
     ) -> tuple[NlpResult | None, Prediction | None, dict[str, Any]]:
-        """SQP from each guess in turn, then (if it never converged) Ipopt from each."""
+        """Solve one combination (see :meth:`_attempts`); its result, prediction and entry.
+
+        ``methods``: ``sqp+ipopt`` (SQP, then the Ipopt rescue), ``sqp``, ``sqp_quick``
+        (short SQP tries only) or ``ipopt`` (see :meth:`_attempts`).
+
+        Once the branch is known the realised branch's one-branch problem is solved and
+        its inputs applied in every branch of the tree (the others are tied to it).
+        """
         realised = cycle.tree.realised
         if realised is None:
             problem, p, column = self.problem(orders), cycle.p, None
@@ -348,7 +391,9 @@ class TreeMpcPlanner:
                 realised,
             )
         guesses = list(self._guesses(orders, observation.t_s, cycle.tree.k_known))
-        plan = self._attempts(orders, guesses, cycle.tree.from_model)
+        plan = self._attempts(
+            orders, guesses, cycle.tree.from_model, whole_tree=column is None, methods=methods
+        )
         result: NlpResult | None = None
         attempts, iterations, elapsed = 0, 0, 0.0
         for method, w in plan:
@@ -381,24 +426,42 @@ class TreeMpcPlanner:
         return result, full.predict(full.rollout(w_full, cycle.p), cycle.p), entry
 
     def _attempts(
-        self, orders: Orders, guesses: list[np.ndarray], from_model: bool
+        self,
+        orders: Orders,
+        guesses: list[np.ndarray],
+        from_model: bool,
+        whole_tree: bool,
+        methods: str = "sqp+ipopt",
     ) -> list[tuple[str, np.ndarray]]:
         """The (solver, guess) pairs to try in turn until one solves.
 
         SQP from every guess, a short try from all but the last, then Ipopt (the robust
-        route) from the first — but not two cycles in a row
-        for a combination that even Ipopt could not solve (it rarely solves the next
-        cycle either; SQP still tries every cycle). With decision-model probabilities
-        ``P_cross`` couples the whole horizon: the Gauss-Newton SQP then converges only
-        linearly, Ipopt with its exact Hessian in a dozen iterations, so those cycles use
-        Ipopt from the first two guesses.
+        route) from the first (``methods``: ``sqp+ipopt``; ``sqp``: no Ipopt;
+        ``sqp_quick``: only short SQP tries on the whole tree; ``ipopt``: only Ipopt from
+        the first). On the whole tree (the expensive problems), a combination
+        that failed last cycle gets only one short SQP try, and Ipopt not two cycles in a
+        row once even Ipopt could not solve it (such combinations rarely solve the next
+        cycle either; SQP still tries every cycle); the one-branch problems are cheap and
+        get every attempt. With decision-model probabilities ``P_cross`` couples the
+        whole horizon: the Gauss-Newton SQP then converges only linearly, Ipopt with its
+        exact Hessian in a dozen iterations, so those cycles use Ipopt from the first two
+        guesses.
         """
         if self.solver_settings.method == IPOPT:
             return [(IPOPT, w) for w in guesses]
         if from_model:
             return [(IPOPT, w) for w in guesses[:2]]
-        attempts = [(SQP_QUICK, w) for w in guesses[:-1]] + [(SQP, guesses[-1])]
-        if orders in self._ipopt_failed:
+        if methods == IPOPT:
+            return [(IPOPT, guesses[0])]
+        if whole_tree and orders in self._failed:  # a short try: it rarely solves now
+            attempts = [(SQP_QUICK, guesses[0])]
+        elif methods == SQP_QUICK and whole_tree:
+            attempts = [(SQP_QUICK, w) for w in guesses]
+        else:
+            attempts = [(SQP_QUICK, w) for w in guesses[:-1]] + [(SQP, guesses[-1])]
+        if methods in (SQP, SQP_QUICK):
+            return attempts
+        if whole_tree and orders in self._ipopt_failed:
             self._ipopt_failed.discard(orders)
         else:
             attempts.append((IPOPT, guesses[0]))
@@ -779,6 +842,16 @@ def _shifted(branch: BranchPlan, shift: int) -> BranchPlan:
     av = cut(branch.av)
     assert av is not None
     return BranchPlan(branch.policy, branch.probability, branch.order, av, cut(branch.hv))
+
+
+def _merged(first: dict[str, Any], then: dict[str, Any]) -> dict[str, Any]:
+    """A combination's entry after a second round of attempts (totals of both)."""
+    return {
+        **then,
+        "iterations": first["iterations"] + then["iterations"],
+        "attempts": first["attempts"] + then["attempts"],
+        "solve_ms": first["solve_ms"] + then["solve_ms"],
+    }
 
 
 def _entry(

@@ -3,13 +3,22 @@
 Two routes solve the same NLP (:class:`~.problem.TreeProblem`):
 
 - ``sqp`` (default): CasADi's ``sqpmethod`` with a Gauss-Newton Hessian (the Hessian of
-  the quadratic stage costs, weighted by the branch probabilities at the current point)
-  and HPIPM, a Riccati-based interior-point QP solver that exploits the stage structure
-  of the problem. Warm-started from last cycle's solution it converges in one to three
-  QPs. Its solution is accepted only if ``sqpmethod`` reports success *and* the point
-  passes our own feasibility check; otherwise the cycle falls back to Ipopt.
-- ``ipopt``: Ipopt (MUMPS), with an adaptive barrier; robust from any initial guess, an
-  order of magnitude slower per solve.
+  the quadratic stage costs, weighted by the branch probabilities at the current point,
+  plus the convex terminal rows' curvature) and HPIPM, a Riccati-based interior-point
+  QP solver that exploits the stage structure of the problem. Warm-started from last
+  cycle's solution it converges in one to three QPs. Its solution is accepted only if
+  ``sqpmethod`` reports success *and* the point passes our own feasibility check;
+  otherwise the planner tries its next guess and finally Ipopt. ``sqp_quick`` is the
+  same with a short iteration limit, for tries that may not work out.
+- ``ipopt``: Ipopt (MUMPS), with an adaptive barrier and a small initial barrier
+  parameter; robust from any initial guess, an order of magnitude slower per solve (and
+  the better route when decision-model probabilities couple the horizon).
+
+Measured and not chosen (see the benchmark's report): Ipopt's MUMPS factorisation costs
+1.5 ms per iteration at the merge's size, so no Ipopt set-up gets a three-branch cycle
+below ~20 ms; FATROP (in CasADi's wheel) needs ~15 interior-point iterations of 0.6 ms
+where warm SQP needs one or two QPs; ``qrqp`` is a dense active-set method, 20 ms per QP
+here; function evaluation is under 10 % of a solve, so JIT compilation would not pay.
 
 The HPIPM QPs and the SQP steps stop at tolerances well below what the plan needs
 (first input 1e-3 m/s^2, cost 1e-4 relative; the benchmark checks both against a
@@ -56,8 +65,15 @@ class SolverSettings:
         sqp_tol_pr: SQP primal feasibility tolerance [m, m/s].
         sqp_tol_du: SQP stationarity tolerance (infinity norm of the Lagrangian's
             gradient).
-        hpipm_mode: HPIPM's preset (``speed_abs``, ``speed``, ``balance``, ``robust``).
+        hpipm_mode: HPIPM's preset (``speed_abs``, ``speed``, ``balance``, ``robust``):
+            ``speed`` gives the same answers as ``balance`` on every recorded benchmark
+            problem and takes 15-35 % less time (``speed_abs`` changes answers).
         hpipm_iter_max: HPIPM's iteration limit per QP.
+        rescue_every_combination: Ipopt also for a combination SQP could not solve once
+            another combination of the cycle has solved (off by default: measured on the
+            benchmark's merge problems, such Ipopt solves fail in about 95 % of cases at
+            some 100 ms each, and a few of those that succeed win; the incumbent is never
+            left without the Ipopt rescue).
     """
 
     method: str = SQP
@@ -71,8 +87,9 @@ class SolverSettings:
     sqp_quick_iter: int = 5
     sqp_tol_pr: float = 1e-8
     sqp_tol_du: float = 1e-7
-    hpipm_mode: str = "balance"
+    hpipm_mode: str = "speed"
     hpipm_iter_max: int = 60
+    rescue_every_combination: bool = False
 
     def __post_init__(self) -> None:
         if self.method not in (SQP, IPOPT):
