@@ -141,9 +141,21 @@ class CombinationBounds:
     ) -> None:
         self.spec = spec
         self.relaxations = relaxations
+        self._tree = tree
+        self._values = values
+        self._cache: dict[Orders, tuple[float, bool]] = {}
+        self._rows: dict[tuple[int, str], tuple[_Rows, _Rows | None]] = {}
+
+    @functools.cached_property
+    def _layout(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """Zero-input positions, the index of every input in ``z``, branch position rows.
+
+        Built on first use: a cycle with a single contender needs no bound.
+        """
+        spec, tree = self.spec, self._tree
         n, n_br, dt = spec.n_steps, spec.n_branches, spec.dt_s
-        x0_a = np.asarray(values["x0_a"], dtype=float).ravel()
-        self._x_free = x0_a[0] + x0_a[1] * dt * np.arange(1, n + 1)  # zero-input positions
+        x0_a = np.asarray(self._values["x0_a"], dtype=float).ravel()
+        x_free = x0_a[0] + x0_a[1] * dt * np.arange(1, n + 1)  # zero-input positions
         # independent inputs: the anchor's input at every step, an untied branch's own
         index = np.empty((n, n_br), dtype=int)
         count = 0
@@ -158,20 +170,38 @@ class CombinationBounds:
                 else:
                     index[k, j] = count
                     count += 1
-        self.n_z = count
-        self._index = index
         _speed, position, _difference = _branch_maps(n, dt)
-        self._position = []
+        rows_of_branch = []
         for j in range(n_br):  # the branch's positions as rows over z
             rows = np.zeros((n, count))
             np.add.at(rows.T, index[:, j], position.T)
-            self._position.append(rows)
-        self._cases = [
-            self._quadratic(weights, x0_a[1], values)
-            for weights in self._weight_cases(tree, values)
+            rows_of_branch.append(rows)
+        return x_free, index, rows_of_branch
+
+    @property
+    def n_z(self) -> int:
+        """Number of independent inputs."""
+        return int(self._layout[1].max()) + 1
+
+    @property
+    def _x_free(self) -> np.ndarray:
+        return self._layout[0]
+
+    @property
+    def _index(self) -> np.ndarray:
+        return self._layout[1]
+
+    @property
+    def _position(self) -> list[np.ndarray]:
+        return self._layout[2]
+
+    @functools.cached_property
+    def _cases(self) -> list[_Quadratic]:
+        x0_a = np.asarray(self._values["x0_a"], dtype=float).ravel()
+        return [
+            self._quadratic(weights, x0_a[1], self._values)
+            for weights in self._weight_cases(self._tree, self._values)
         ]
-        self._cache: dict[Orders, tuple[float, bool]] = {}
-        self._rows: dict[tuple[int, str], tuple[_Rows, _Rows | None]] = {}
 
     # -- set-up -------------------------------------------------------------------------
     def _weight_cases(self, tree: ScenarioTree, values: Mapping[str, Any]) -> list[np.ndarray]:

@@ -247,8 +247,12 @@ class _Blocks:
             rows, cols = self.shapes[name]
             start = self.offsets[name]
             array = np.asarray(value, dtype=float)
-            if array.ndim == 1 and array.size == rows * cols:
-                array = array.reshape((rows, cols), order="F")
+            if array.size == rows * cols and (array.ndim == 1 or cols == 1):
+                flat[start : start + rows * cols] = array.reshape(-1)
+                continue
+            if array.size == 1:
+                flat[start : start + rows * cols] = float(array.reshape(-1)[0])
+                continue
             array = np.broadcast_to(array, (rows, cols))
             flat[start : start + rows * cols] = array.reshape(-1, order="F")
         return flat

@@ -254,16 +254,16 @@ class _Profile:
 def _av_profile(spec: ProblemSpec, xi0: float, v0: float, accelerate: bool) -> _Profile:
     """The greedy (``accelerate``) or braking AV profile within the NLP's bounds."""
     n, dt = spec.n_steps, spec.dt_s
-    xi, v, u = np.empty(n + 1), np.empty(n + 1), np.empty(n)
-    xi[0], v[0] = xi0, v0
-    for k in range(n):
-        if accelerate:
-            u[k] = min(spec.accel_max_mps2, (spec.v_max_mps - v[k]) / dt)
-        else:
-            u[k] = max(-spec.brake_max_mps2, -v[k] / dt)
-        u[k] = min(max(u[k], -spec.brake_max_mps2), spec.accel_max_mps2)
-        xi[k + 1], v[k + 1] = step(xi[k], v[k], u[k], dt)
-    return _Profile(xi, v, u)
+    a_max, b_max, v_max = spec.accel_max_mps2, spec.brake_max_mps2, spec.v_max_mps
+    xi, v, u = [float(xi0)], [float(v0)], []
+    for k in range(n):  # on Python floats: ~5x faster than element-wise numpy here
+        u_k = min(a_max, (v_max - v[k]) / dt) if accelerate else max(-b_max, -v[k] / dt)
+        u_k = min(max(u_k, -b_max), a_max)
+        xi_next, v_next = step(xi[k], v[k], u_k, dt)
+        u.append(u_k)
+        xi.append(xi_next)
+        v.append(v_next)
+    return _Profile(np.array(xi), np.array(v), np.array(u))
 
 
 def _braking_from(spec: ProblemSpec, free: _Profile, k0: int) -> _Profile:
