@@ -571,3 +571,65 @@ def test_known_branch_reduction_equals_the_whole_tree(merge: Scenario) -> None:
     assert result.f == pytest.approx(plan.cost, rel=1e-6)
     solved_u0 = full.predict(result.x, cycle.p).u[0, cycle.tree.anchor]
     assert solved_u0 == pytest.approx(plan.u0_mps2, abs=1e-4)
+
+
+def _failing_sqp(monkeypatch: pytest.MonkeyPatch, calls: list[str]) -> None:
+    """Make every SQP solve fail (as an infeasible start would); record the methods."""
+    from dataclasses import replace as dc_replace
+
+    from sumo_branch.planners.mpc import problem as problem_module
+    from sumo_branch.planners.mpc.solver import IPOPT
+
+    solve = problem_module.TreeProblem.solve
+
+    def failing(self, p, x0, method=IPOPT, *args, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append(method)
+        result = solve(self, p, x0, method, *args, **kwargs)
+        if method != IPOPT:
+            return dc_replace(result, success=False, status="Maximum_Iterations_Exceeded")
+        return result
+
+    monkeypatch.setattr(problem_module.TreeProblem, "solve", failing)
+
+
+def test_ipopt_rescues_a_cycle_sqp_cannot_solve(
+    merge: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With no combination solved by SQP, the second pass solves them with Ipopt and the
+    plan is the Ipopt route's (same orders, same first input)."""
+    from sumo_branch.planners.mpc.solver import IPOPT, SolverSettings
+
+    obs = merge_before_branching(merge)
+    reference = TreeMpcPlanner(
+        merge, CONFIGS["branch"], solver_settings=SolverSettings(method="ipopt")
+    ).plan(obs)
+    calls: list[str] = []
+    _failing_sqp(monkeypatch, calls)
+    plan = TreeMpcPlanner(merge, CONFIGS["branch"]).plan(obs)
+    assert not plan.fallback
+    assert IPOPT in calls and calls.index(IPOPT) > 0  # SQP first, then the rescue
+    chosen = [c for c in plan.info["combinations"] if c["orders"] == plan.info["orders"]]
+    assert chosen[0]["method"] == IPOPT
+    assert plan.info["orders"] == reference.info["orders"]
+    assert plan.u0_mps2 == pytest.approx(reference.u0_mps2, abs=1e-3)
+
+
+def test_only_last_cycles_order_gets_the_ipopt_rescue(
+    merge: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Once a combination has solved, the other contenders get no Ipopt: with SQP
+    failing everywhere after the first cycle, Ipopt runs once per cycle (last cycle's
+    order), and the planner still returns that order's plan."""
+    from sumo_branch.planners.mpc.solver import IPOPT
+
+    planner = TreeMpcPlanner(merge, CONFIGS["branch"])
+    first = merge_before_branching(merge)
+    good = planner.plan(first)
+    assert not good.fallback
+    calls: list[str] = []
+    _failing_sqp(monkeypatch, calls)
+    later = merge_before_branching(merge, t_s=first.t_s + merge.settings.planner.period_s)
+    plan = planner.plan(later)
+    assert not plan.fallback and plan.info["orders"] == good.info["orders"]
+    assert calls.count(IPOPT) == 1
+    assert calls[0] != IPOPT  # the rescue follows the SQP tries

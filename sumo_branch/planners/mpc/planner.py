@@ -16,9 +16,12 @@ Every planning cycle the planner
    whole tree by a rollout;
 3. solves each contender by SQP with a Gauss-Newton Hessian and HPIPM (:mod:`.solver`),
    warm-started from its own previous solution shifted by the elapsed time, then from
-   order-aware guesses, and falls back to Ipopt when SQP fails from every guess (with
-   decision-model probabilities Ipopt is the first choice: see :meth:`TreeMpcPlanner._attempts`);
-   every solution is checked against the constraints;
+   order-aware guesses. Last cycle's best combination falls back to Ipopt when SQP fails
+   from every guess; the other contenders get short SQP tries only, and Ipopt in a
+   second pass only if SQP solved nothing at all (on the recorded merge problems Ipopt
+   failed on ~95 % of such contenders, ~100 ms each). With decision-model probabilities
+   Ipopt is the first choice (see :meth:`TreeMpcPlanner._attempts`). Every solution is
+   checked against the constraints;
 4. keeps the feasible combination with the lowest objective and returns it as a
    :class:`~sumo_branch.planners.base.Plan`; when every combination fails, a safe
    fallback: the previous plan shifted by one period if it was feasible, else the
