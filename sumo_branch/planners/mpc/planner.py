@@ -174,6 +174,8 @@ class TreeMpcPlanner:
         self._index = {name: j for j, name in enumerate(self.spec.branches)}
         self._agent = HumanAgent(scenario, 0.0) if scenario.kind == "crossing" else None
         self._warm: dict[Orders, tuple[float, np.ndarray]] = {}
+        # the multipliers of each problem's last solution (key: orders, realised column)
+        self._duals: dict[tuple[Orders, int | None], tuple[ca.DM, ca.DM]] = {}
         self._failed: set[Orders] = set()
         self._best_orders: Orders | None = None
         self._costs: dict[Orders, float] = {}
@@ -399,9 +401,18 @@ class TreeMpcPlanner:
         )
         result: NlpResult | None = None
         attempts, iterations, elapsed = 0, 0, 0.0
+        # From the shifted previous solution SQP also starts from that solution's
+        # multipliers (unshifted: they still name the active constraints; measured on
+        # the recorded problems, 12-25 % fewer QPs and the same answers).
+        warm_start = (
+            self.solver_settings.warm_start_duals
+            and self._warm_inputs(orders, observation.t_s) is not None
+        )
+        duals = self._duals.get((orders, column)) if warm_start else None
         for method, w in plan:
             start = w if column is None else w[:, [column]]
-            result = problem.solve(p, problem.rollout(start, p), method)
+            lam = duals if attempts == 0 and method != IPOPT else None
+            result = problem.solve(p, problem.rollout(start, p), method, *(lam or ()))
             attempts += 1
             iterations += result.iterations
             elapsed += result.solve_ms
@@ -420,7 +431,9 @@ class TreeMpcPlanner:
             result.method,
         )
         if not result.success:
+            self._duals.pop((orders, column), None)
             return result, None, entry
+        self._duals[(orders, column)] = (ca.DM(result.lam_x), ca.DM(result.lam_g))
         if column is None:
             return result, problem.predict(result.x, p), entry
         # the realised branch's inputs, applied in every (tied, inactive) branch

@@ -74,6 +74,7 @@ class SolverSettings:
             benchmark's merge problems, such Ipopt solves fail in about 95 % of cases at
             some 100 ms each, and a few of those that succeed win; the incumbent is never
             left without the Ipopt rescue).
+        warm_start_duals: SQP from last cycle's solution starts from its multipliers too.
     """
 
     method: str = SQP
@@ -90,6 +91,7 @@ class SolverSettings:
     hpipm_mode: str = "speed"
     hpipm_iter_max: int = 60
     rescue_every_combination: bool = False
+    warm_start_duals: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in (SQP, IPOPT):
