@@ -412,6 +412,8 @@ class TreeProblem:
         self.ubg = np.zeros(self.n_g)
         self.lbx, self.ubx = self._variable_bounds()
         self.bounds = tuple(ca.DM(b) for b in (self.lbx, self.ubx, self.lbg, self.ubg))
+        self._lower = np.concatenate([self.lbg, self.lbx])  # of (g, x), -inf: none
+        self._upper = np.concatenate([self.ubg, self.ubx])
         self.structure = (
             [0] + [self.n_state] * n,
             [n_br] * n + [0],
@@ -435,11 +437,11 @@ class TreeProblem:
             ["x", "p", "lam_f", "lam_g"],
             ["hess_gamma_x_x"],
         )
-        self._report = ca.Function(
-            "report",
-            [x, pvec],
-            [traj.u, traj.xa, traj.va, traj.xh, traj.vh, traj.uh, weight, branch_cost, p_model],
-        )
+        report = [traj.u, traj.xa, traj.va, traj.xh, traj.vh, traj.uh, weight, branch_cost]
+        report.append(p_model)
+        # one output (split in NumPy): a single conversion per call
+        self._report_shapes = [(r.shape[0], r.shape[1]) for r in report]
+        self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
         self._constraints = ca.Function("constraints", [x, pvec], [g])
         self._rollout = self._build_rollout(p, pvec)
         index = np.arange(self.n_x).reshape(n, self.stage_size)
@@ -686,14 +688,20 @@ class TreeProblem:
 
     def violation(self, x: np.ndarray, p: Any) -> float:
         """Largest violation of the constraints and bounds at ``x`` [m or m/s]."""
-        g = self._constraints(x, p).full().ravel()
-        over = np.concatenate([self.lbg - g, g - self.ubg, self.lbx - x, x - self.ubx])
-        over = over[np.isfinite(over)]
-        return float(max(0.0, over.max())) if over.size else 0.0
+        values = np.concatenate(
+            [self._constraints(x, p).full().ravel(), np.asarray(x, dtype=float).ravel()]
+        )
+        if not np.all(np.isfinite(values)):
+            return float("inf")
+        return float(max(0.0, np.max(self._lower - values), np.max(values - self._upper)))
 
     def predict(self, x: np.ndarray, p: Any) -> Prediction:
         """The trajectories, probabilities and costs at a primal point."""
-        out = [v.full() for v in self._report(x, p)]
+        flat = self._report(x, p).full().ravel()
+        out, start = [], 0
+        for rows, cols in self._report_shapes:
+            out.append(flat[start : start + rows * cols].reshape((rows, cols), order="F"))
+            start += rows * cols
         return Prediction(
             u=out[0],
             xi_a=out[1],
