@@ -19,7 +19,8 @@ reports, per scenario and planner:
 - the ratio reference / default, cycle by cycle on the cycles both ran (median of the
   ratios);
 - the closed-loop real-time factor of one episode per scenario (Branch MPC, SUMO in the
-  loop) and the peak memory (``ru_maxrss``) of the worker that ran them.
+  loop; median wall time of :data:`LOOP_REPEATS` runs of the same episode) and the peak
+  memory (``ru_maxrss``) of the worker that ran them.
 
 The default route is timed in this process, alone. The reference route is expensive
 (default Ipopt runs up to 3000 iterations on the infeasible combinations), so it runs on
@@ -34,6 +35,7 @@ asserts nothing about time.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -213,24 +215,34 @@ def check_case(
     }
 
 
-def closed_loop(scenario_name: str) -> dict[str, Any]:
-    """Worker: one closed-loop episode with Branch MPC (planner built first, not timed)."""
+#: Closed-loop runs of the same episode per scenario; the wall time is their median.
+LOOP_REPEATS = 3
+
+
+def closed_loop(scenario_name: str, repeats: int = LOOP_REPEATS) -> dict[str, Any]:
+    """Worker: one closed-loop episode with Branch MPC (planner built first, not timed),
+    run ``repeats`` times (the same episode: same seed, a fresh planner each time); the
+    median wall time gives the real-time factor."""
     _single_threaded()
     from sumo_branch.cosim import run_episode
     from sumo_branch.planners import make_planner
     from sumo_branch.scenario import load_scenario
 
     scenario = load_scenario(scenario_name)
-    planner = make_planner("branch", scenario)
-    start = time.perf_counter()
-    result = run_episode(scenario, planner)
-    wall_s = time.perf_counter() - start
+    walls = []
+    for _ in range(max(1, repeats)):
+        planner = make_planner("branch", scenario)
+        start = time.perf_counter()
+        result = run_episode(scenario, planner)
+        walls.append(time.perf_counter() - start)
+    wall_s = float(np.median(walls))
     duration_s = float(result.summary["duration_s"])
     return {
         "scenario": scenario_name,
         "planner": "branch",
         "duration_s": duration_s,
         "wall_s": wall_s,
+        "wall_s_runs": walls,
         "real_time_factor": duration_s / wall_s,
         "planning_cycles": result.summary["planning_cycles"],
         "fallbacks": result.summary["fallbacks"],
@@ -453,7 +465,8 @@ def run(
             tasks.append((case.name, planner_name, check, reference_at, None))
     scenarios = sorted({c.scenario for c in cases})
     with ProcessPoolExecutor(max_workers=1) as pool:  # a fresh worker, alone
-        loops = list(pool.map(closed_loop, scenarios))
+        repeats = 1 if quick else LOOP_REPEATS
+        loops = list(pool.map(functools.partial(closed_loop, repeats=repeats), scenarios))
     for loop in loops:
         loop["planner_build_s"] = builds.get(loop["scenario"])
         note(f"closed loop {loop['scenario']:<14} real-time factor {loop['real_time_factor']:.1f}")
@@ -503,7 +516,8 @@ def format_table(document: dict[str, Any]) -> str:
     for loop in document["closed_loop"]:
         lines.append(
             f"closed loop {loop['scenario']:<14} {loop['duration_s']:.0f} s simulated in "
-            f"{loop['wall_s']:.2f} s: real-time factor {loop['real_time_factor']:.1f} "
+            f"{loop['wall_s']:.2f} s (median of {len(loop.get('wall_s_runs', [0]))}): "
+            f"real-time factor {loop['real_time_factor']:.1f} "
             f"(planner built once per process in {fmt(loop['planner_build_s'], '.1f')} s)"
         )
     memory = document["peak_memory_mb"]
