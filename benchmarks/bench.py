@@ -489,6 +489,45 @@ def _first_known(runs: list[CaseRun], planner: str, case: str) -> int:
     return 0
 
 
+def format_markdown(document: dict[str, Any]) -> str:
+    """The document's main figures as the README's Markdown table (times in ms)."""
+    machine = document["machine"]
+    lines = [
+        f"Machine: {machine['cpu']}, {machine['cpus']} CPUs, Python {machine['python']}, "
+        f"CasADi {machine['casadi']}; {document['mode']} run, reference every "
+        f"{document['settings']['reference_every']}th cycle.",
+        "",
+        "| scenario | planner | median | p95 | max | failures / checked | reference median |"
+        " reference p95 | ratio (median, min) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def fmt(x: Any, spec: str) -> str:
+        return "-" if x is None else format(x, spec)
+
+    for row in document["results"]:
+        default, reference = row["default"], row["reference"] or {}
+        lines.append(
+            f"| {row['scenario']} | {row['planner']} | {fmt(default['median_ms'], '.2f')} | "
+            f"{fmt(default['p95_ms'], '.1f')} | {fmt(default['max_ms'], '.0f')} | "
+            f"{default['failures']} / {default['checked_cycles']} | "
+            f"{fmt(reference.get('median_ms'), '.0f')} | {fmt(reference.get('p95_ms'), '.0f')} | "
+            f"{fmt(row['ratio_median'], '.0f')}x, {fmt(row['ratio_min'], '.0f')}x |"
+        )
+    lines.append("")
+    for loop in document["closed_loop"]:
+        lines.append(
+            f"- closed loop, {loop['scenario']}: {loop['duration_s']:.0f} s simulated in "
+            f"{loop['wall_s']:.2f} s, real-time factor {loop['real_time_factor']:.1f}"
+        )
+    memory = document["peak_memory_mb"]
+    lines.append(
+        f"- peak memory (`ru_maxrss`): closed-loop worker {memory['worker']:.0f} MB, "
+        f"benchmark process {memory['benchmark']:.0f} MB"
+    )
+    return "\n".join(lines)
+
+
 def format_table(document: dict[str, Any]) -> str:
     """The document's main figures as a plain-text table."""
     lines = [
@@ -536,6 +575,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The benchmark's options (shared with ``sumo-branch bench``)."""
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quick", action="store_true", help="a few problems (CI)")
+    parser.add_argument("--markdown", action="store_true", help="print the README's Markdown table")
     parser.add_argument(
         "--planners", default=",".join(PLANNERS), help="comma-separated (default: all)"
     )
@@ -572,6 +612,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         args.out.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
     if args.json:
         print(json.dumps(document, allow_nan=False))
+    elif args.markdown:
+        print(format_markdown(document))
     else:
         print(format_table(document))
     return 0

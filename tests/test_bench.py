@@ -88,6 +88,10 @@ def test_quick_json_structure(quick: dict) -> None:
     assert document["peak_memory_mb"]["worker"] > 0.0
     assert "merge_p95_ms<=40" in document["targets"]
     assert bench.format_table(document).count("\n") > 5
+    table = bench.format_markdown(document)
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    assert len(rows) == 1 + len(document["results"])  # header + one row per result
+    assert table.count("real-time factor") == len(document["closed_loop"])
 
 
 def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
