@@ -2,7 +2,7 @@
 
 ::
 
-    sumo-branch bench [--json] [--quick] [--planners branch,robust] [--workers N]
+    sumo-branch bench [--json | --markdown] [--quick] [--planners branch,robust] [--workers N]
                       [--reference-every N] [--out FILE]
 
 The benchmark itself lives in ``benchmarks/`` next to the package (it is not installed:
@@ -40,6 +40,7 @@ def add_commands(commands: Any) -> None:
         ),
     )
     bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--markdown", action="store_true", help="print the README's Markdown table")
     bench.add_argument("--quick", action="store_true", help="a few problems, Branch MPC only (CI)")
     bench.add_argument(
         "--planners",

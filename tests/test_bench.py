@@ -105,3 +105,24 @@ def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
             assert stats["max_du0_mps2"] <= tolerances["u0_mps2"]
             assert stats["max_dcost_rel"] <= tolerances["cost_rel"]
             assert not math.isnan(stats["median_ms"])
+
+
+def test_cli_bench_takes_the_benchmarks_options() -> None:
+    """``sumo-branch bench`` declares its options itself (``benchmarks`` is not importable
+    when the parser is built): they must stay those of ``python -m benchmarks.bench``."""
+    import argparse
+
+    from sumo_branch import bench_cli
+
+    ours = argparse.ArgumentParser()
+    bench.add_arguments(ours)
+    top = argparse.ArgumentParser()
+    bench_cli.add_commands(top.add_subparsers())
+    cli = top._subparsers._group_actions[0].choices["bench"]  # type: ignore[union-attr]
+
+    def options(parser: argparse.ArgumentParser) -> dict[str, object]:
+        return {
+            a.option_strings[-1]: a.default for a in parser._actions if a.option_strings
+        }
+
+    assert options(cli) == options(ours)
