@@ -121,8 +121,6 @@ def test_cli_bench_takes_the_benchmarks_options() -> None:
     cli = top._subparsers._group_actions[0].choices["bench"]  # type: ignore[union-attr]
 
     def options(parser: argparse.ArgumentParser) -> dict[str, object]:
-        return {
-            a.option_strings[-1]: a.default for a in parser._actions if a.option_strings
-        }
+        return {a.option_strings[-1]: a.default for a in parser._actions if a.option_strings}
 
     assert options(cli) == options(ours)
