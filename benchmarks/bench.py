@@ -46,6 +46,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -414,6 +415,8 @@ def _machine() -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "casadi": casadi.__version__,
+        # when (UTC): machines of the same kind differ in speed from day to day
+        "measured_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
     }
 
@@ -489,12 +492,40 @@ def _first_known(runs: list[CaseRun], planner: str, case: str) -> int:
     return 0
 
 
+#: Keys every benchmark document has (what the formatters read).
+DOCUMENT_KEYS = ("mode", "settings", "machine", "results", "closed_loop", "peak_memory_mb")
+
+
+def load_document(path: Path) -> dict[str, Any]:
+    """A benchmark document saved with ``--out``.
+
+    Raises:
+        ValueError: the file is missing, not JSON or not a benchmark document (the
+            message names the file and the reason).
+    """
+    try:
+        document = json.loads(Path(path).read_text())
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read: {err.strerror or err}") from err
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not JSON: {err}") from err
+    if not isinstance(document, dict):
+        raise ValueError(f"{path}: not a benchmark document (a JSON object expected)")
+    missing = [key for key in DOCUMENT_KEYS if key not in document]
+    if missing:
+        raise ValueError(f"{path}: not a benchmark document: no field {', '.join(missing)}")
+    return document
+
+
 def format_markdown(document: dict[str, Any]) -> str:
     """The document's main figures as the README's Markdown table (times in ms)."""
     machine = document["machine"]
+    when = machine.get("measured_at")
     lines = [
         f"Machine: {machine['cpu']}, {machine['cpus']} CPUs, Python {machine['python']}, "
-        f"CasADi {machine['casadi']}; {document['mode']} run, reference every "
+        f"CasADi {machine['casadi']}"
+        + (f", measured {when[:10]}" if when else "")
+        + f"; {document['mode']} run, reference every "
         f"{document['settings']['reference_every']}th cycle.",
         "",
         "| scenario | planner | median | p95 | max | failures / checked | reference median |"
@@ -588,6 +619,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run the reference on every N-th cycle (default 10)",
     )
     parser.add_argument("--out", type=Path, help="also write the JSON document here")
+    parser.add_argument(
+        "--from",
+        dest="from_file",
+        type=Path,
+        metavar="FILE",
+        help="show a saved JSON document (table, --markdown or --json) instead of running",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -600,13 +638,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Run with parsed options; prints the table (or ``--json``); returns the status."""
-    planners = [p for p in args.planners.split(",") if p]
-    document = run(
-        quick=args.quick,
-        planners=planners,
-        workers=args.workers,
-        reference_every=args.reference_every,
-    )
+    if args.from_file is not None:
+        try:
+            document = load_document(args.from_file)
+        except ValueError as err:
+            print(f"benchmark: {err}", file=sys.stderr)
+            return 2
+    else:
+        planners = [p for p in args.planners.split(",") if p]
+        document = run(
+            quick=args.quick,
+            planners=planners,
+            workers=args.workers,
+            reference_every=args.reference_every,
+        )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")

@@ -3,7 +3,7 @@
 ::
 
     sumo-branch bench [--json | --markdown] [--quick] [--planners branch,robust] [--workers N]
-                      [--reference-every N] [--out FILE]
+                      [--reference-every N] [--out FILE] [--from FILE]
 
 The benchmark itself lives in ``benchmarks/`` next to the package (it is not installed:
 it needs the recorded problems and the reference route of a source checkout); this
@@ -56,6 +56,13 @@ def add_commands(commands: Any) -> None:
         help="run the (slow) reference route on every N-th cycle (default 10)",
     )
     bench.add_argument("--out", type=Path, help="also write the JSON document to this file")
+    bench.add_argument(
+        "--from",
+        dest="from_file",
+        type=Path,
+        metavar="FILE",
+        help="show a saved JSON document (table, --markdown or --json) instead of running",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from datetime import datetime
 
 import pytest
 
@@ -67,6 +68,7 @@ def test_quick_json_structure(quick: dict) -> None:
     ):
         assert key in document, key
     assert document["mode"] == "quick"
+    assert datetime.fromisoformat(document["machine"]["measured_at"]).tzinfo is not None
     assert {row["scenario"] for row in document["results"]} == {
         "merge",
         "intersection",
@@ -124,3 +126,38 @@ def test_cli_bench_takes_the_benchmarks_options() -> None:
         return {a.option_strings[-1]: a.default for a in parser._actions if a.option_strings}
 
     assert options(cli) == options(ours)
+
+
+def test_readme_shows_the_committed_benchmark_document() -> None:
+    """The README's table is ``--from docs/benchmark/latest.json --markdown``, verbatim."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    document = bench.load_document(root / "docs" / "benchmark" / "latest.json")
+    assert bench.format_markdown(document) in (root / "README.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [(None, "cannot read"), ("not json", "not JSON"), ('{"mode": "full"}', "no field settings")],
+)
+def test_from_a_bad_file_names_the_file_and_the_reason(
+    tmp_path, capsys, content: str | None, reason: str
+) -> None:
+    path = tmp_path / "saved.json"
+    if content is not None:
+        path.write_text(content)
+    parser = bench.argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert bench.run_from_args(parser.parse_args(["--from", str(path)])) == 2
+    error = capsys.readouterr().err
+    assert str(path) in error and reason in error
+
+
+def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick: dict) -> None:
+    path = tmp_path / "saved.json"
+    path.write_text(json.dumps(quick, allow_nan=False))
+    parser = bench.argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert bench.run_from_args(parser.parse_args(["--from", str(path), "--markdown"])) == 0
+    assert capsys.readouterr().out.strip() == bench.format_markdown(quick).strip()
