@@ -633,3 +633,51 @@ def test_only_last_cycles_order_gets_the_ipopt_rescue(
     assert not plan.fallback and plan.info["orders"] == good.info["orders"]
     assert calls.count(IPOPT) == 1
     assert calls[0] != IPOPT  # the rescue follows the SQP tries
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limitation (issue 5): a contender SQP cannot solve gets no Ipopt rescue "
+    "once another combination solved, so a cheaper combination can be missed",
+)
+def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
+    """Cycles 0 and 1 of the merge study's episode ``merge-branch-g000-s000`` (paper's
+    driver-type mix): at cycle 1 (behind, ahead, ahead) costs 9.59 (Ipopt solves it; SQP
+    does not), and the planner must not settle for (behind, behind, ahead) at 17.65."""
+    from sumo_branch.planners.mpc.solver import SolverSettings
+
+    scenario = load_scenario(
+        "merge",
+        **{
+            "decision.types": [
+                {"name": "fast", "v_ref_mps": 15.0, "probability": 0.3},
+                {"name": "keep", "v_ref_mps": 12.0, "probability": 0.4},
+                {"name": "slow", "v_ref_mps": 8.0, "probability": 0.3},
+            ],
+            "ego.depart_speed_mps": 12.547847,
+            "human.depart_speed_mps": 11.079147,
+        },
+    )
+    first = Observation(
+        t_s=0.0,
+        ego=VehicleState(xi_m=-89.88, v_mps=12.547847),
+        ego_u_prev_mps2=0.0,
+        human=VehicleState(xi_m=-84.97, v_mps=11.079147),
+    )
+    second = Observation(
+        t_s=0.2,
+        ego=VehicleState(xi_m=-87.36666666400697, v_mps=12.585486359930133),
+        ego_u_prev_mps2=0.1881967996506698,
+        human=VehicleState(xi_m=-82.74328611754001, v_mps=11.186334289200001),
+    )
+    every = TreeMpcPlanner(
+        scenario, CONFIGS["branch"], solver_settings=SolverSettings(rescue_every_combination=True)
+    )
+    default = TreeMpcPlanner(scenario, CONFIGS["branch"])
+    for planner in (every, default):
+        planner.plan(first)
+    best = every.plan(second)
+    plan = default.plan(second)
+    assert not best.fallback and best.cost < 10.0  # the cheaper combination exists
+    assert plan.cost == pytest.approx(best.cost, rel=1e-4)
