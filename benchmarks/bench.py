@@ -504,7 +504,7 @@ def load_document(path: Path) -> dict[str, Any]:
             message names the file and the reason).
     """
     try:
-        document = json.loads(Path(path).read_text())
+        document = json.loads(path.read_text())
     except OSError as err:
         raise ValueError(f"{path}: cannot read: {err.strerror or err}") from err
     except json.JSONDecodeError as err:
@@ -520,12 +520,11 @@ def load_document(path: Path) -> dict[str, Any]:
 def format_markdown(document: dict[str, Any]) -> str:
     """The document's main figures as the README's Markdown table (times in ms)."""
     machine = document["machine"]
-    when = machine.get("measured_at")
+    # documents saved before ``measured_at`` existed have no date
+    measured = f", measured {machine['measured_at'][:10]}" if "measured_at" in machine else ""
     lines = [
         f"Machine: {machine['cpu']}, {machine['cpus']} CPUs, Python {machine['python']}, "
-        f"CasADi {machine['casadi']}"
-        + (f", measured {when[:10]}" if when else "")
-        + f"; {document['mode']} run, reference every "
+        f"CasADi {machine['casadi']}{measured}; {document['mode']} run, reference every "
         f"{document['settings']['reference_every']}th cycle.",
         "",
         "| scenario | planner | median | p95 | max | failures / checked | reference median |"

@@ -3,9 +3,11 @@ answers of both routes match the tight-tolerance solutions (nothing about time).
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from datetime import datetime
+from pathlib import Path
 
 import pytest
 
@@ -112,8 +114,6 @@ def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
 def test_cli_bench_takes_the_benchmarks_options() -> None:
     """``sumo-branch bench`` declares its options itself (``benchmarks`` is not importable
     when the parser is built): they must stay those of ``python -m benchmarks.bench``."""
-    import argparse
-
     from sumo_branch import bench_cli
 
     ours = argparse.ArgumentParser()
@@ -128,10 +128,14 @@ def test_cli_bench_takes_the_benchmarks_options() -> None:
     assert options(cli) == options(ours)
 
 
+def _bench_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
 def test_readme_shows_the_committed_benchmark_document() -> None:
     """The README's table is ``--from docs/benchmark/latest.json --markdown``, verbatim."""
-    from pathlib import Path
-
     root = Path(__file__).resolve().parents[1]
     document = bench.load_document(root / "docs" / "benchmark" / "latest.json")
     assert bench.format_markdown(document) in (root / "README.md").read_text()
@@ -147,9 +151,7 @@ def test_from_a_bad_file_names_the_file_and_the_reason(
     path = tmp_path / "saved.json"
     if content is not None:
         path.write_text(content)
-    parser = bench.argparse.ArgumentParser()
-    bench.add_arguments(parser)
-    assert bench.run_from_args(parser.parse_args(["--from", str(path)])) == 2
+    assert bench.run_from_args(_bench_args("--from", str(path))) == 2
     error = capsys.readouterr().err
     assert str(path) in error and reason in error
 
@@ -157,7 +159,5 @@ def test_from_a_bad_file_names_the_file_and_the_reason(
 def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick: dict) -> None:
     path = tmp_path / "saved.json"
     path.write_text(json.dumps(quick, allow_nan=False))
-    parser = bench.argparse.ArgumentParser()
-    bench.add_arguments(parser)
-    assert bench.run_from_args(parser.parse_args(["--from", str(path), "--markdown"])) == 0
+    assert bench.run_from_args(_bench_args("--from", str(path), "--markdown")) == 0
     assert capsys.readouterr().out.strip() == bench.format_markdown(quick).strip()
