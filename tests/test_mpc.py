@@ -617,12 +617,14 @@ def test_ipopt_rescues_a_cycle_sqp_cannot_solve(
 def test_only_last_cycles_order_gets_the_ipopt_rescue(
     merge: Scenario, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Once a combination has solved, the other contenders get no Ipopt: with SQP
-    failing everywhere after the first cycle, Ipopt runs once per cycle (last cycle's
-    order), and the planner still returns that order's plan."""
-    from sumo_branch.planners.mpc.solver import IPOPT
+    """With ``rescue_every_combination`` off, once a combination has solved the other
+    contenders get no Ipopt: with SQP failing everywhere after the first cycle, Ipopt
+    runs once per cycle (last cycle's order), and the planner returns that order's plan."""
+    from sumo_branch.planners.mpc.solver import IPOPT, SolverSettings
 
-    planner = TreeMpcPlanner(merge, CONFIGS["branch"])
+    planner = TreeMpcPlanner(
+        merge, CONFIGS["branch"], solver_settings=SolverSettings(rescue_every_combination=False)
+    )
     first = merge_before_branching(merge)
     good = planner.plan(first)
     assert not good.fallback
@@ -635,16 +637,39 @@ def test_only_last_cycles_order_gets_the_ipopt_rescue(
     assert calls[0] != IPOPT  # the rescue follows the SQP tries
 
 
+def test_every_unsolved_contender_gets_ipopt_after_the_sqp_pass(
+    merge: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """By default a contender SQP cannot solve gets its Ipopt rescue too, after the SQP
+    pass (so that it is bounded against the cycle's best SQP solution first): with SQP
+    failing everywhere after the first cycle, last cycle's order gets SQP then Ipopt, the
+    other contenders SQP, and only then one Ipopt solve each; the plan is the cheapest."""
+    from sumo_branch.planners.mpc.solver import IPOPT
+
+    planner = TreeMpcPlanner(merge, CONFIGS["branch"])
+    first = merge_before_branching(merge)
+    assert not planner.plan(first).fallback
+    calls: list[str] = []
+    _failing_sqp(monkeypatch, calls)
+    later = merge_before_branching(merge, t_s=first.t_s + merge.settings.planner.period_s)
+    plan = planner.plan(later)
+    assert not plan.fallback
+    incumbent = calls.index(IPOPT)
+    rest = calls[incumbent + 1 :]
+    deferred = rest.count(IPOPT)
+    assert deferred >= 1 and IPOPT not in rest[: len(rest) - deferred]
+    entries = [e for e in plan.info["combinations"] if e["cost"] is not None]
+    assert 1 <= len(entries) <= 1 + deferred  # solved: the incumbent and rescued ones
+    assert plan.cost == pytest.approx(min(e["cost"] for e in entries))
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation (issue 5): a contender SQP cannot solve gets no Ipopt rescue "
-    "once another combination solved, so a cheaper combination can be missed",
-)
 def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
     """Cycles 0 and 1 of the merge study's episode ``merge-branch-g000-s000`` (paper's
     driver-type mix): at cycle 1 (behind, ahead, ahead) costs 9.59 (Ipopt solves it; SQP
-    does not), and the planner must not settle for (behind, behind, ahead) at 17.65."""
+    does not), and the planner must not settle for (behind, behind, ahead) at 17.65, as
+    it did when only last cycle's best combination got the Ipopt rescue (the case still
+    tells the two policies apart: if SQP learns to solve it, pick another)."""
     from sumo_branch.planners.mpc.solver import SolverSettings
 
     scenario = load_scenario(
@@ -671,13 +696,18 @@ def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
         ego_u_prev_mps2=0.1881967996506698,
         human=VehicleState(xi_m=-82.74328611754001, v_mps=11.186334289200001),
     )
-    every = TreeMpcPlanner(
-        scenario, CONFIGS["branch"], solver_settings=SolverSettings(rescue_every_combination=True)
+    incumbent_only = TreeMpcPlanner(
+        scenario,
+        CONFIGS["branch"],
+        solver_settings=SolverSettings(rescue_every_combination=False),
     )
     default = TreeMpcPlanner(scenario, CONFIGS["branch"])
-    for planner in (every, default):
+    for planner in (incumbent_only, default):
         planner.plan(first)
-    best = every.plan(second)
+    missed = incumbent_only.plan(second)
     plan = default.plan(second)
-    assert not best.fallback and best.cost < 10.0  # the cheaper combination exists
-    assert plan.cost == pytest.approx(best.cost, rel=1e-4)
+    assert not plan.fallback and plan.cost < 10.0
+    assert plan.info["orders"] == ["behind", "ahead", "ahead"]
+    rescued = next(e for e in plan.info["combinations"] if e["orders"] == plan.info["orders"])
+    assert rescued["method"] == "ipopt"
+    assert missed.cost > 15.0 and missed.info["orders"] == ["behind", "behind", "ahead"]

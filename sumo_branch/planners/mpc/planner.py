@@ -321,18 +321,26 @@ class TreeMpcPlanner:
                 status = f"bounded: {bound.value(orders):.6g} >= {best[1].f:.6g}"
                 entries[orders] = _entry(orders, status, None, 0, 0, 0.0, "none")
                 continue
-            if every or orders == self._best_orders:
+            if orders == self._best_orders:
                 methods = "sqp+ipopt"
             else:  # without an incumbent from last cycle, the long SQP tries too
                 methods = SQP if self._best_orders is None else SQP_QUICK
             best, solved = self._try(orders, observation, cycle, best, entries, methods)
             if not solved:
                 unsolved.append(orders)
-        if best is None:  # SQP solved nothing: the Ipopt rescue, in the same order
+        # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
+        # in the same order, each only while its bound is below the cycle's best cost
+        # (which the SQP pass has made as low as it can): always when SQP solved nothing,
+        # otherwise by default too (``rescue_every_combination``).
+        # (Where the first pass used Ipopt already, a second try would repeat it.)
+        tried = self.solver_settings.method == IPOPT or cycle.tree.from_model
+        if (best is None or every) and not tried:
             for orders in unsolved:
-                if orders == self._best_orders and not every:
+                if orders == self._best_orders:
                     continue  # it had its Ipopt attempt
                 if best is not None and bound.exceeds(orders, best[1].f):
+                    continue
+                if best is not None and self._skips_ipopt(orders, cycle):
                     continue
                 first = entries[orders]
                 best, _ = self._try(orders, observation, cycle, best, entries, IPOPT)
@@ -370,6 +378,14 @@ class TreeMpcPlanner:
         if best is None or result.f < best[1].f:
             return (orders, result, prediction), True
         return best, True
+
+    def _skips_ipopt(self, orders: Orders, cycle: Cycle) -> bool:
+        """Ipopt not two cycles in a row for a whole-tree combination it could not solve
+        (such combinations rarely solve the next cycle either); the skip is used up."""
+        if cycle.tree.realised is None and orders in self._ipopt_failed:
+            self._ipopt_failed.discard(orders)
+            return True
+        return False
 
     def _last_cost(self, orders: Orders) -> float:
         """The combination's cost when it was last solved (``inf``: never, or it failed)."""

@@ -69,11 +69,13 @@ class SolverSettings:
             ``speed`` gives the same answers as ``balance`` on every recorded benchmark
             problem and takes 15-35 % less time (``speed_abs`` changes answers).
         hpipm_iter_max: HPIPM's iteration limit per QP.
-        rescue_every_combination: Ipopt also for a combination SQP could not solve once
-            another combination of the cycle has solved (off by default: measured on the
-            benchmark's merge problems, such Ipopt solves fail in about 95 % of cases at
-            some 100 ms each, and a few of those that succeed win; the incumbent is never
-            left without the Ipopt rescue).
+        rescue_every_combination: Ipopt also for the contenders SQP could not solve once
+            another combination of the cycle has solved, after the SQP pass and only
+            while a contender's bound is below the cycle's best cost (on by default: off,
+            Ipopt rescues only last cycle's best combination, and in the merge study a
+            cheaper combination that only Ipopt solves was missed, an episode's cost
+            1.13 became 25.9; measured cost of the rescue in the README). Without any
+            solved combination the contenders always get the rescue.
         warm_start_duals: SQP from last cycle's solution starts from its multipliers too.
     """
 
@@ -90,7 +92,7 @@ class SolverSettings:
     sqp_tol_du: float = 1e-7
     hpipm_mode: str = "speed"
     hpipm_iter_max: int = 60
-    rescue_every_combination: bool = False
+    rescue_every_combination: bool = True
     warm_start_duals: bool = True
 
     def __post_init__(self) -> None:
