@@ -128,9 +128,8 @@ def time_default(
             scenario's name the first time (the problems are built once per process).
     """
     from sumo_branch.planners import make_planner
-    from sumo_branch.scenario import load_scenario
 
-    scenario = load_scenario(case.scenario)
+    scenario = case.load_scenario()
     start = time.perf_counter()
     planner = make_planner(planner_name, scenario)
     if builds is not None:
@@ -159,14 +158,13 @@ def check_case(
     from sumo_branch.planners import make_planner
     from sumo_branch.planners.mpc import CONFIGS
     from sumo_branch.planners.mpc.problem import AHEAD
-    from sumo_branch.scenario import load_scenario
 
     from .problems import load_case
     from .reference import ReferencePlanner, tight_solution
 
     case_name, planner_name, check, reference_at, limit = task
     case = load_case(PROBLEM_DIR / f"{case_name}.json")
-    scenario = load_scenario(case.scenario)
+    scenario = case.load_scenario()
     default = make_planner(planner_name, scenario)
     reference = ReferencePlanner(scenario, CONFIGS[planner_name])
     checks: dict[int, dict[str, Any]] = {}

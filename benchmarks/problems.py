@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from sumo_branch.planners.base import Observation, VehicleState
+from sumo_branch.scenario import Scenario, load_scenario
 
 PROBLEM_DIR = Path(__file__).resolve().parent / "problems"
 FORMAT_VERSION = 1
@@ -33,6 +34,8 @@ class Case:
         observations: every planning cycle's observation, in order.
         recorded: what the recording planner returned per cycle (``u0``, ``cost``,
             ``status``), for information only.
+        overrides: scenario settings the episode ran with (a study's episode: e.g. its
+            depart speeds), ``load_scenario(scenario, **overrides)``.
     """
 
     name: str
@@ -41,6 +44,11 @@ class Case:
     branch: str
     observations: tuple[Observation, ...]
     recorded: tuple[dict[str, Any], ...] = ()
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    def load_scenario(self) -> Scenario:
+        """The scenario the case was recorded in (its overrides applied)."""
+        return load_scenario(self.scenario, **dict(self.overrides))
 
 
 def observation_to_dict(observation: Observation) -> dict[str, Any]:
@@ -85,6 +93,7 @@ def save_case(case: Case, directory: Path = PROBLEM_DIR) -> Path:
         "scenario": case.scenario,
         "seed": case.seed,
         "branch": case.branch,
+        "overrides": dict(case.overrides),
         "observations": [observation_to_dict(o) for o in case.observations],
         "recorded": list(case.recorded),
     }
@@ -106,6 +115,7 @@ def load_case(path: Path) -> Case:
         branch=document["branch"],
         observations=tuple(observation_from_dict(o) for o in document["observations"]),
         recorded=tuple(document.get("recorded", ())),
+        overrides=tuple(document.get("overrides", {}).items()),
     )
 
 

@@ -22,27 +22,45 @@ from sumo_branch.scenario import load_scenario
 
 from .problems import PROBLEM_DIR, Case, observation_to_dict, save_case
 
-#: (scenario, seed, the branch the seed realises): every branch once.
-CASES: tuple[tuple[str, int, str], ...] = (
-    ("merge", 2, "fast"),
-    ("merge", 0, "keep"),
-    ("merge", 4, "slow"),
-    ("intersection", 3, "cross"),
-    ("intersection", 0, "stop"),
-    ("traffic_light", 2, "red"),
-    ("traffic_light", 0, "green"),
+#: Depart speeds of the ``merge_driver_types`` study's seed 0 (its ``initial`` draw).
+STUDY_MERGE_SEED0 = (("ego.depart_speed_mps", 12.547847), ("human.depart_speed_mps", 11.079147))
+
+#: (scenario, seed, the branch the seed realises, overrides, name suffix): every branch
+#: once, and the merge study's episode ``merge-branch-g000-s000``, whose second cycle
+#: has a cheaper combination only Ipopt solves (it caught a rescue policy that missed it).
+CASES: tuple[tuple[str, int, str, tuple[tuple[str, object], ...], str], ...] = (
+    ("merge", 2, "fast", (), ""),
+    ("merge", 0, "keep", (), ""),
+    ("merge", 4, "slow", (), ""),
+    ("merge", 0, "keep", STUDY_MERGE_SEED0, "study"),
+    ("intersection", 3, "cross", (), ""),
+    ("intersection", 0, "stop", (), ""),
+    ("traffic_light", 2, "red", (), ""),
+    ("traffic_light", 0, "green", (), ""),
 )
+
+
+def case_name(scenario_name: str, branch: str, suffix: str = "") -> str:
+    """``<scenario>_<branch>[_<suffix>]``: the case's name and file stem."""
+    return f"{scenario_name}_{branch}" + (f"_{suffix}" if suffix else "")
+
 
 RECORDING_PLANNER = "branch"
 
 
-def record_case(scenario_name: str, seed: int, branch: str) -> Case:
+def record_case(
+    scenario_name: str,
+    seed: int,
+    branch: str,
+    overrides: tuple[tuple[str, object], ...] = (),
+    suffix: str = "",
+) -> Case:
     """Run one closed-loop episode and collect its observations.
 
     Raises:
         RuntimeError: the episode realised another branch than ``branch``.
     """
-    scenario = load_scenario(scenario_name)
+    scenario = load_scenario(scenario_name, **dict(overrides))
     planner = make_planner(RECORDING_PLANNER, scenario)
     observations: list[Observation] = []
     recorded: list[dict[str, object]] = []
@@ -64,12 +82,13 @@ def record_case(scenario_name: str, seed: int, branch: str) -> Case:
     json_ready = [observation_to_dict(o) for o in observations]  # validates the fields
     assert len(json_ready) == len(observations)
     return Case(
-        name=f"{scenario_name}_{branch}",
+        name=case_name(scenario_name, branch, suffix),
         scenario=scenario_name,
         seed=seed,
         branch=branch,
         observations=tuple(observations),
         recorded=tuple(recorded),
+        overrides=overrides,
     )
 
 
@@ -79,11 +98,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", help="case names (default: all), e.g. merge_fast")
     parser.add_argument("--out", type=Path, default=PROBLEM_DIR, help="output folder")
     args = parser.parse_args(argv)
-    for scenario_name, seed, branch in CASES:
-        name = f"{scenario_name}_{branch}"
+    for scenario_name, seed, branch, overrides, suffix in CASES:
+        name = case_name(scenario_name, branch, suffix)
         if args.names and name not in args.names:
             continue
-        case = record_case(scenario_name, seed, branch)
+        case = record_case(scenario_name, seed, branch, overrides, suffix)
         path = save_case(case, args.out)
         print(f"wrote {path} ({len(case.observations)} cycles)")
     return 0

@@ -43,6 +43,10 @@ def test_recorded_problems_cover_every_branch() -> None:
         ("traffic_light", "red"),
         ("traffic_light", "green"),
     }
+    assert len({c.name for c in cases}) == len(cases) == 8
+    study = next(c for c in cases if c.name == "merge_keep_study")
+    assert dict(study.overrides)["ego.depart_speed_mps"] == pytest.approx(12.547847)
+    assert study.load_scenario().settings.ego.depart_speed_mps == pytest.approx(12.547847)
     for case in cases:
         assert len(case.observations) >= 50
         assert (PROBLEM_DIR / f"{case.name}.json").stat().st_size < 100_000
