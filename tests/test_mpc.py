@@ -665,8 +665,8 @@ def test_every_unsolved_contender_gets_ipopt_after_the_sqp_pass(
 
 @pytest.mark.slow
 def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
-    """Cycles 0 and 1 of the merge study's episode ``merge-branch-g000-s000`` (paper's
-    driver-type mix): at cycle 1 (behind, ahead, ahead) costs 9.59 (Ipopt solves it; SQP
+    """Cycles 0 to 2 of the merge study's episode ``merge-branch-g000-s000`` (paper's
+    driver-type mix; the benchmark case ``merge_keep_study``): at cycle 1 (behind, ahead, ahead) costs 9.59 (Ipopt solves it; SQP
     does not), and the planner must not settle for (behind, behind, ahead) at 17.65, as
     it did when only last cycle's best combination got the Ipopt rescue (the case still
     tells the two policies apart: if SQP learns to solve it, pick another)."""
@@ -711,3 +711,15 @@ def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
     rescued = next(e for e in plan.info["combinations"] if e["orders"] == plan.info["orders"])
     assert rescued["method"] == "ipopt"
     assert missed.cost > 15.0 and missed.info["orders"] == ["behind", "behind", "ahead"]
+    # Cycle 2: (ahead, ahead, ahead), which even Ipopt could not solve in cycle 1, costs
+    # 3.09 (the benchmark's tight solution); a contender gets the rescue again.
+    (failed,) = [e for e in plan.info["combinations"] if e["orders"] == ["ahead"] * 3]
+    assert failed["method"] == "ipopt" and failed["cost"] is None
+    from benchmarks.problems import PROBLEM_DIR, load_case
+
+    case = load_case(PROBLEM_DIR / "merge_keep_study.json")
+    recorded = case.observations[1]
+    assert (recorded.ego, recorded.human, recorded.t_s) == (second.ego, second.human, second.t_s)
+    third = default.plan(case.observations[2])
+    assert not third.fallback and third.info["orders"] == ["ahead"] * 3
+    assert third.cost < 3.2

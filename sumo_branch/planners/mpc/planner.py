@@ -331,7 +331,9 @@ class TreeMpcPlanner:
         # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
         # in the same order, each only while its bound is below the cycle's best cost
         # (which the SQP pass has made as low as it can): always when SQP solved nothing,
-        # otherwise by default too (``rescue_every_combination``).
+        # otherwise by default too (``rescue_every_combination``). Also for a contender
+        # Ipopt could not solve last cycle: skipping it for a cycle missed the cheapest
+        # combination of cycle 2 of the benchmark case ``merge_keep_study``.
         # (Where the first pass used Ipopt already, a second try would repeat it.)
         tried = self.solver_settings.method == IPOPT or cycle.tree.from_model
         if (best is None or every) and not tried:
@@ -339,8 +341,6 @@ class TreeMpcPlanner:
                 if orders == self._best_orders:
                     continue  # it had its Ipopt attempt
                 if best is not None and bound.exceeds(orders, best[1].f):
-                    continue
-                if best is not None and self._skips_ipopt(orders, cycle):
                     continue
                 first = entries[orders]
                 best, _ = self._try(orders, observation, cycle, best, entries, IPOPT)
@@ -378,14 +378,6 @@ class TreeMpcPlanner:
         if best is None or result.f < best[1].f:
             return (orders, result, prediction), True
         return best, True
-
-    def _skips_ipopt(self, orders: Orders, cycle: Cycle) -> bool:
-        """Ipopt not two cycles in a row for a whole-tree combination it could not solve
-        (such combinations rarely solve the next cycle either); the skip is used up."""
-        if cycle.tree.realised is None and orders in self._ipopt_failed:
-            self._ipopt_failed.discard(orders)
-            return True
-        return False
 
     def _last_cost(self, orders: Orders) -> float:
         """The combination's cost when it was last solved (``inf``: never, or it failed)."""
