@@ -666,10 +666,11 @@ def test_every_unsolved_contender_gets_ipopt_after_the_sqp_pass(
 @pytest.mark.slow
 def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
     """Cycles 0 to 2 of the merge study's episode ``merge-branch-g000-s000`` (paper's
-    driver-type mix; the benchmark case ``merge_keep_study``): at cycle 1 (behind, ahead, ahead) costs 9.59 (Ipopt solves it; SQP
-    does not), and the planner must not settle for (behind, behind, ahead) at 17.65, as
-    it did when only last cycle's best combination got the Ipopt rescue (the case still
-    tells the two policies apart: if SQP learns to solve it, pick another)."""
+    driver-type mix; the benchmark case ``merge_keep_study``): at cycle 1 (behind, ahead,
+    ahead) costs 9.59 (Ipopt solves it; SQP does not), and the planner must not settle
+    for (behind, behind, ahead) at 17.65, as it did when only last cycle's best
+    combination got the Ipopt rescue (the case still tells the two policies apart: if SQP
+    learns to solve it, pick another)."""
     from sumo_branch.planners.mpc.solver import SolverSettings
 
     scenario = load_scenario(
