@@ -671,32 +671,12 @@ def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
     for (behind, behind, ahead) at 17.65, as it did when only last cycle's best
     combination got the Ipopt rescue (the case still tells the two policies apart: if SQP
     learns to solve it, pick another)."""
+    from benchmarks.problems import PROBLEM_DIR, load_case
     from sumo_branch.planners.mpc.solver import SolverSettings
 
-    scenario = load_scenario(
-        "merge",
-        **{
-            "decision.types": [
-                {"name": "fast", "v_ref_mps": 15.0, "probability": 0.3},
-                {"name": "keep", "v_ref_mps": 12.0, "probability": 0.4},
-                {"name": "slow", "v_ref_mps": 8.0, "probability": 0.3},
-            ],
-            "ego.depart_speed_mps": 12.547847,
-            "human.depart_speed_mps": 11.079147,
-        },
-    )
-    first = Observation(
-        t_s=0.0,
-        ego=VehicleState(xi_m=-89.88, v_mps=12.547847),
-        ego_u_prev_mps2=0.0,
-        human=VehicleState(xi_m=-84.97, v_mps=11.079147),
-    )
-    second = Observation(
-        t_s=0.2,
-        ego=VehicleState(xi_m=-87.36666666400697, v_mps=12.585486359930133),
-        ego_u_prev_mps2=0.1881967996506698,
-        human=VehicleState(xi_m=-82.74328611754001, v_mps=11.186334289200001),
-    )
+    case = load_case(PROBLEM_DIR / "merge_keep_study.json")
+    scenario = case.load_scenario()  # the shipped merge with the episode's depart speeds
+    first, second, third_observation = case.observations[:3]
     incumbent_only = TreeMpcPlanner(
         scenario,
         CONFIGS["branch"],
@@ -716,11 +696,6 @@ def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
     # 3.09 (the benchmark's tight solution); a contender gets the rescue again.
     (failed,) = [e for e in plan.info["combinations"] if e["orders"] == ["ahead"] * 3]
     assert failed["method"] == "ipopt" and failed["cost"] is None
-    from benchmarks.problems import PROBLEM_DIR, load_case
-
-    case = load_case(PROBLEM_DIR / "merge_keep_study.json")
-    recorded = case.observations[1]
-    assert (recorded.ego, recorded.human, recorded.t_s) == (second.ego, second.human, second.t_s)
-    third = default.plan(case.observations[2])
+    third = default.plan(third_observation)
     assert not third.fallback and third.info["orders"] == ["ahead"] * 3
     assert third.cost < 3.2
