@@ -77,6 +77,22 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
     return vehicles
 
 
+def decision_draw(seed: int) -> float:
+    """The episode's one decision draw: a uniform number in ``[0, 1)`` from the seed.
+
+    The first ``numpy.random.default_rng(seed).random()``; the merge's driver type, the
+    light's colour and the intersection's cross/stop (``u < P_cross``) are functions of
+    it, so every planner faces the same draw for the same seed.
+
+    Args:
+        seed: the episode's seed (the one SUMO gets as ``--seed`` too).
+
+    Returns:
+        The draw ``u`` [-], ``0 <= u < 1``.
+    """
+    return float(np.random.default_rng(seed).random())
+
+
 def run_episode(
     scenario: Scenario,
     planner: Planner | None = None,
@@ -108,8 +124,7 @@ def run_episode(
     seed = settings.seed if seed is None else seed
     if planner is None:
         planner = make_planner(settings.planner.name, scenario)
-    rng = np.random.default_rng(seed)
-    u_decision = float(rng.random())
+    u_decision = decision_draw(seed)
     prefix = output_prefix(scenario, planner.name, seed)
     with tempfile.TemporaryDirectory(prefix="sumo_branch_") as scratch:
         work_dir = Path(scratch)
