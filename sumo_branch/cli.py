@@ -2,9 +2,11 @@
 
 ::
 
-    sumo-branch run SCENARIO [--planner NAME] [--seed N] [--gui] [--out DIR] [--json]
-                             [--no-interaction] [--fixed-probabilities] [-- SUMO_ARGS...]
-    sumo-branch plan SCENARIO [--planner NAME] [--at T] [--json] [--plot FILE]
+    sumo-branch run SCENARIO [--planner NAME] [--seed N] [--random-initial] [--gui]
+                             [--out DIR] [--json] [--no-interaction]
+                             [--fixed-probabilities] [-- SUMO_ARGS...]
+    sumo-branch plan SCENARIO [--planner NAME] [--at T] [--seed N] [--random-initial]
+                              [--json] [--plot FILE]
     sumo-branch scenarios            # list shipped scenarios and planners
     sumo-branch check SCENARIO...    # validate scenario files
     sumo-branch networks [--check] [NAME...]   # rebuild networks/ with netconvert
@@ -51,7 +53,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("scenario", help="shipped scenario name (merge, ...) or path to a .toml")
     _planner_options(run)
-    run.add_argument("--seed", type=int, help="episode seed (SUMO --seed and the HV's draw)")
+    run.add_argument(
+        "--seed",
+        type=_seed,
+        help="episode seed: SUMO's --seed and the HV's (or the light's) decision draw; with "
+        "--random-initial also the initial state",
+    )
+    _random_initial_option(run)
     run.add_argument("--gui", action="store_true", help="run sumo-gui (TraCI) instead of libsumo")
     run.add_argument("--out", type=Path, help="write trajectories, summary and SUMO outputs here")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -64,7 +72,8 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("scenario", help="shipped scenario name or path to a .toml")
     _planner_options(plan)
     plan.add_argument("--at", type=float, default=0.0, help="time of the cycle [s] (default 0)")
-    plan.add_argument("--seed", type=int, help="episode seed")
+    plan.add_argument("--seed", type=_seed, help="episode seed (as for run)")
+    _random_initial_option(plan)
     plan.add_argument("--json", action="store_true", help="print the Plan as one JSON object")
     plan.add_argument("--plot", type=Path, help="draw the cycle (PNG also writes a PDF)")
 
@@ -96,6 +105,42 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="use the scenario's fixed branch probabilities instead of the decision model",
     )
+
+
+def _seed(text: str) -> int:
+    """An episode seed: a non-negative integer (numpy and SUMO take no negative seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _random_initial_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--random-initial",
+        action="store_true",
+        help="draw the initial state from the scenario's [initial] ranges with the seed",
+    )
+
+
+def _scenario(args: argparse.Namespace) -> tuple[Any, dict[str, float]]:
+    """The scenario of ``run``/``plan`` with the command's overrides, and the random
+    initial state drawn for it (empty without ``--random-initial``).
+
+    Raises:
+        ScenarioError: a bad file, or no ``[initial]`` ranges.
+    """
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, **_overrides(args))
+    if not args.random_initial:
+        return scenario, {}
+    seed = scenario.settings.seed if args.seed is None else args.seed
+    initial = scenario.random_initial(seed)
+    return scenario.with_overrides(**initial), initial
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -136,6 +181,9 @@ def _format_summary(summary: dict[str, Any]) -> str:
         f"{number(solve['median'], ' ms', 3)}, p95 {number(solve['p95'], ' ms', 3)}, max "
         f"{number(solve['max'], ' ms', 3)}; solver failures {summary['solver_failures']}",
     ]
+    if summary.get("initial"):
+        drawn = ", ".join(f"{key} {value:g}" for key, value in summary["initial"].items())
+        lines.insert(1, f"  random initial     {drawn}")
     for kind, path in summary.get("outputs", {}).items():
         lines.append(f"  wrote {kind:<17}{path}")
     return "\n".join(lines)
@@ -164,27 +212,26 @@ def _stdout_to_stderr(active: bool) -> Iterator[None]:
 def _cmd_run(args: argparse.Namespace, sumo_args: list[str]) -> int:
     from .cosim import run_episode
     from .planners import make_planner
-    from .scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, **_overrides(args))
+    scenario, initial = _scenario(args)
     planner = make_planner(scenario.settings.planner.name, scenario)
     with _stdout_to_stderr(args.json):
         result = run_episode(
             scenario, planner, seed=args.seed, out_dir=args.out, gui=args.gui, sumo_args=sumo_args
         )
+    summary = {**result.summary, "initial": initial} if args.random_initial else result.summary
     if args.json:
-        print(json.dumps(result.summary, allow_nan=False))
+        print(json.dumps(summary, allow_nan=False))
     else:
-        print(_format_summary(result.summary))
+        print(_format_summary(summary))
     return 0
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from .planners import make_planner
-    from .scenario import load_scenario
     from .single_cycle import plan_at
 
-    scenario = load_scenario(args.scenario, **_overrides(args))
+    scenario, initial = _scenario(args)
     planner = make_planner(scenario.settings.planner.name, scenario)
     try:
         with _stdout_to_stderr(args.json):
@@ -205,6 +252,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             "scenario": scenario.name,
             "planner": planner.name,
             "t": cycle.observation.t_s,
+            **({"initial": initial} if args.random_initial else {}),
             **plan.to_dict(),
         }
         print(json.dumps(document, allow_nan=False))

@@ -14,6 +14,7 @@ the field and the reason, e.g.::
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -21,8 +22,16 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .models.cost import CostWeights
 from .models.decision import DecisionParams
@@ -32,6 +41,18 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS_DIR = REPO_ROOT / "scenarios"
 
 _PROBABILITY_TOLERANCE = 1e-6
+
+#: Decimals kept of a random initial value (a row or a summary shows exactly what ran).
+INITIAL_DECIMALS = 6
+
+#: Second word of the seed of ``run --random-initial``'s generator, ``[seed, stream]``:
+#: keeps its draws apart from the decision draw of ``default_rng(seed)``.
+RANDOM_INITIAL_STREAM = 1
+
+#: Settings a random initial state may not draw: they are not part of a state.
+_NOT_INITIAL = ("seed", "step_s", "duration_s")
+#: Up to this many keys every corner of the ranges is checked (else the two extremes).
+_MAX_CORNER_KEYS = 10
 
 
 class ScenarioError(ValueError):
@@ -278,6 +299,10 @@ class ScenarioFile(_Settings):
         duration_s: episode length; the closed-loop cost is summed over it [s].
         goal_after_conflict_m: travel time is measured until the AV's front is this far
             past its conflict point (the conflict zone's end, at the intersection) [m].
+        initial: ranges of a random initial state, dotted numeric settings with
+            ``[low, high]`` (e.g. ``"ego.depart_speed_mps" = [10.0, 14.0]``): drawn
+            uniformly per seed by ``sumo-branch run --random-initial`` and
+            :meth:`Scenario.with_random_initial`; a study draws from its own ``[initial]``.
     """
 
     name: str = Field(min_length=1)
@@ -292,6 +317,13 @@ class ScenarioFile(_Settings):
     human: HumanSettings | None = None
     decision: Decision
     planner: PlannerSettings = Field(default_factory=PlannerSettings)
+    initial: dict[str, tuple[float, float]] = Field(default_factory=dict)
+
+    @field_validator("initial", mode="before")
+    @classmethod
+    def _flatten_initial(cls, value: Any) -> Any:
+        """``[initial.ego] depart_speed_mps = [..]`` and ``"ego.depart_speed_mps" = [..]``."""
+        return flatten_ranges(value) if isinstance(value, Mapping) else value
 
 
 @dataclass(frozen=True)
@@ -380,6 +412,66 @@ class Scenario:
         for dotted, value in changes.items():
             _set_dotted(data, dotted.split("."), value)
         return _build(self.file, data)
+
+    def random_initial(self, seed: int) -> dict[str, float]:
+        """The random initial state of episode ``seed``, drawn from ``[initial]``.
+
+        One uniform number per key in sorted order from
+        ``default_rng([seed, RANDOM_INITIAL_STREAM])`` (a stream apart from the decision
+        draw), rounded to :data:`INITIAL_DECIMALS`: the same seed gives the same state.
+
+        Raises:
+            ScenarioError: the scenario has no ``[initial]`` ranges.
+        """
+        if not self.settings.initial:
+            raise ScenarioError(
+                self.file, "initial", "no [initial] ranges to draw a random initial state from"
+            )
+        rng = np.random.default_rng([seed, RANDOM_INITIAL_STREAM])
+        return draw_uniform(self.settings.initial, rng)
+
+    def with_random_initial(self, seed: int) -> Scenario:
+        """This scenario with the random initial state of episode ``seed`` applied."""
+        return self.with_overrides(**self.random_initial(seed))
+
+
+def draw_uniform(
+    ranges: Mapping[str, tuple[float, float]], rng: np.random.Generator
+) -> dict[str, float]:
+    """One uniform number per dotted key of ``ranges``, in sorted key order, rounded.
+
+    Args:
+        ranges: dotted keys with ``(low, high)``.
+        rng: the generator (the caller seeds it).
+    """
+    return {
+        key: round(float(rng.uniform(low, high)), INITIAL_DECIMALS)
+        for key, (low, high) in sorted(ranges.items())
+    }
+
+
+def flatten_ranges(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables of ``[low, high]`` (or ``{low, high}``) as dotted keys."""
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, Mapping) and not set(value) <= {"low", "high"}:
+            flat.update(flatten_ranges(value, dotted))
+        elif isinstance(value, Mapping):
+            flat[dotted] = [value.get("low"), value.get("high")]
+        else:
+            flat[dotted] = value
+    return flat
+
+
+def dotted_value(data: Mapping[str, Any], dotted: str) -> tuple[bool, Any]:
+    """``(present, value)`` of a dotted key in nested settings."""
+    node: Any = data
+    for key in dotted.split("."):
+        if not isinstance(node, Mapping) or key not in node:
+            return False, None
+        node = node[key]
+    return True, node
 
 
 def _set_dotted(data: dict[str, Any], keys: Sequence[str], value: Any) -> None:
@@ -515,7 +607,56 @@ def _build(path: Path, data: dict[str, Any]) -> Scenario:
         settings = ScenarioFile.model_validate(data)
     except ValidationError as err:
         raise _validation_error(path, err) from None
-    return _with_network(path, settings)
+    scenario = _with_network(path, settings)
+    if settings.initial:
+        _check_initial(path, settings)
+    return scenario
+
+
+def _check_initial(path: Path, settings: ScenarioFile) -> None:
+    """Every ``[initial]`` key names a numeric setting, and both corners of the ranges
+    (all lows, all highs) make a valid scenario."""
+    data = settings.model_dump()
+    for key, (low, high) in settings.initial.items():
+        field = f'initial."{key}"' if "." in key else f"initial.{key}"
+        present, value = dotted_value(data, key)
+        if not present or key.split(".")[0] in ("initial", *_NOT_INITIAL):
+            raise ScenarioError(path, field, "no such initial-state setting in the scenario")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(path, field, f"not a number in the scenario (is {value!r})")
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            raise ScenarioError(
+                path, field, f"need finite [low, high] with low <= high, got [{low:g}, {high:g}]"
+            )
+    # The checks on a state (s_br after the departure, before the conflict ...) are
+    # monotonic in each value, so the corners of the box are its worst cases.
+    keys = sorted(settings.initial)
+    picks = (
+        itertools.product((0, 1), repeat=len(keys))
+        if len(keys) <= _MAX_CORNER_KEYS
+        else (
+            (0,) * len(keys),
+            (1,) * len(keys),
+        )
+    )
+    for pick in picks:
+        corner = {key: settings.initial[key][end] for key, end in zip(keys, pick, strict=True)}
+        corner_data = settings.model_dump()
+        corner_data["initial"] = {}
+        for key, value in corner.items():
+            _set_dotted(corner_data, key.split("."), value)
+        try:
+            _with_network(path, ScenarioFile.model_validate(corner_data))
+        except ValidationError as err:
+            problem = _validation_error(path, err)
+        except ScenarioError as err:
+            problem = err
+        else:
+            continue
+        shown = ", ".join(f"{k} = {v:g}" for k, v in corner.items())
+        raise ScenarioError(
+            path, "initial", f"the corner ({shown}) is invalid: {problem.field}: {problem.reason}"
+        )
 
 
 def _with_network(path: Path, settings: ScenarioFile) -> Scenario:

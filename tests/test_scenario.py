@@ -171,3 +171,108 @@ def test_console_script_exit_status(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "Traceback" not in done.stderr
     assert "ego.speed_limit: unknown key" in done.stderr
+
+
+# -- random initial states ([initial]) -------------------------------------------------
+@pytest.mark.parametrize("name", ["merge", "merge_standstill", "intersection", "traffic_light"])
+def test_shipped_scenarios_draw_valid_distinct_initial_states(name: str) -> None:
+    scenario = load_scenario(name)
+    ranges = scenario.settings.initial
+    assert ranges, f"{name} ships no [initial] ranges"
+    draws = [scenario.random_initial(seed) for seed in range(20)]
+    assert scenario.random_initial(7) == draws[7]  # same seed, same state
+    # 20 continuous draws coincide with probability 0; the ranges that are not a point
+    # give a distinct state for every seed.
+    assert len({tuple(sorted(d.items())) for d in draws}) == len(draws)
+    for draw in draws:
+        for key, value in draw.items():
+            assert ranges[key][0] <= value <= ranges[key][1], (key, value)
+        drawn = scenario.with_random_initial(draws.index(draw))
+        data = drawn.settings.model_dump()
+        for key, value in draw.items():
+            node = data
+            for part in key.split("."):
+                node = node[part]
+            assert node == value, key
+
+
+def test_merge_standstill_keeps_its_standstill_under_random_initial() -> None:
+    """``extends`` merges [initial] key by key: a derived file must set every key again."""
+    scenario = load_scenario("merge_standstill")
+    merge = load_scenario("merge")
+    assert set(scenario.settings.initial) == set(merge.settings.initial)
+    for seed in range(5):
+        assert scenario.with_random_initial(seed).settings.ego.depart_speed_mps == 0.0
+
+
+def test_initial_draws_apart_from_the_decision_draw() -> None:
+    """The initial state's generator is not the decision's ``default_rng(seed)``: with the
+    same stream the first uniform number would set both."""
+    from sumo_branch.cosim import decision_draw
+
+    scenario = load_scenario("traffic_light")
+    low, high = scenario.settings.initial["decision.s_br_m"]
+    for seed in range(5):
+        first = decision_draw(seed)
+        s_br = scenario.random_initial(seed)["decision.s_br_m"]  # first key in sorted order
+        assert s_br != pytest.approx(low + first * (high - low), abs=1e-5)
+
+
+def test_initial_unknown_key(tmp_path: Path) -> None:
+    err = _error(_variant(tmp_path, "merge", '[initial]\n"ego.depart_spd" = [1.0, 2.0]\n'))
+    assert err.field == 'initial."ego.depart_spd"' and "no such" in err.reason
+
+
+def test_initial_not_a_number(tmp_path: Path) -> None:
+    err = _error(_variant(tmp_path, "merge", '[initial]\n"planner.name" = [1.0, 2.0]\n'))
+    assert err.field == 'initial."planner.name"' and "not a number" in err.reason
+
+
+def test_initial_low_above_high(tmp_path: Path) -> None:
+    err = _error(_variant(tmp_path, "merge", '[initial]\n"ego.depart_speed_mps" = [14.0, 10.0]\n'))
+    assert err.field == 'initial."ego.depart_speed_mps"' and "low <= high" in err.reason
+
+
+def test_initial_corner_outside_the_scenario(tmp_path: Path) -> None:
+    """A range whose corner breaks a check (s_br before the departure) is refused at load,
+    not when a seed happens to draw it."""
+    text = '[initial]\n"human.depart_pos_m" = [209.6, 229.6]\n"human.s_br_m" = [225.0, 260.0]\n'
+    err = _error(_variant(tmp_path, "merge", text))
+    assert err.field == "initial"
+    assert "human.s_br_m = 225" in err.reason and "human.depart_pos_m = 229.6" in err.reason
+
+
+def test_initial_nested_tables_read_as_dotted_keys(tmp_path: Path) -> None:
+    path = _variant(tmp_path, "traffic_light", "[initial.ego]\ndepart_speed_mps = [11.0, 12.0]\n")
+    ranges = load_scenario(path).settings.initial
+    assert ranges["ego.depart_speed_mps"] == (11.0, 12.0)
+
+
+def test_random_initial_without_ranges(tmp_path: Path) -> None:
+    path = tmp_path / "plain.toml"
+    text = (SCENARIOS_DIR / "traffic_light.toml").read_text()
+    path.write_text(text[: text.index("[initial]")].replace("../networks", str(NETWORKS)))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path).random_initial(0)
+    assert info.value.field == "initial"
+
+
+def test_cli_random_initial_json(capsys: pytest.CaptureFixture) -> None:
+    import json
+
+    args = ["run", "traffic_light", "--planner", "idm", "--seed", "4", "--random-initial"]
+    assert main([*args, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["initial"] == load_scenario("traffic_light").random_initial(4)
+    assert main(["run", "traffic_light", "--planner", "idm", "--seed", "4", "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert "initial" not in plain
+    assert plain["closed_loop_cost"] != summary["closed_loop_cost"]
+
+
+@pytest.mark.parametrize("seed", ["-1", "x"])
+def test_cli_refuses_a_bad_seed_before_any_work(seed: str, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["run", "merge", "--seed", seed])
+    assert info.value.code == 2
+    assert "--seed" in capsys.readouterr().err

@@ -16,10 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from ..scenario import draw_uniform
 from .studyfile import Study, get_setting, set_setting
-
-#: Decimals kept of a random initial condition (the row shows exactly what was run).
-_INITIAL_DECIMALS = 6
 
 
 @dataclass(frozen=True)
@@ -87,10 +85,7 @@ def draw_initial(study: Study, grid_index: int, seed: int) -> dict[str, float]:
     and whatever the order or the worker the episodes run in.
     """
     rng = np.random.default_rng([study.settings.seed, grid_index, seed])
-    return {
-        key: round(float(rng.uniform(low, high)), _INITIAL_DECIMALS)
-        for key, (low, high) in sorted(study.settings.initial.items())
-    }
+    return draw_uniform(study.settings.initial, rng)
 
 
 def plan_study(study: Study) -> list[EpisodeSpec]:
