@@ -13,6 +13,7 @@ import pytest
 
 from benchmarks import bench
 from benchmarks.problems import PROBLEM_DIR, load_cases, observation_from_dict, observation_to_dict
+from sumo_branch.scenario import load_scenario
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -45,10 +46,14 @@ def test_recorded_problems_cover_every_branch() -> None:
     }
     assert len({c.name for c in cases}) == len(cases) == 8
     study = next(c for c in cases if c.name == "merge_keep_study")
+    # the depart speed drawn for merge-branch-g000-s000 [m/s], as the case's file stores it
     assert dict(study.overrides)["ego.depart_speed_mps"] == pytest.approx(12.547847)
     assert study.load_scenario().settings.ego.depart_speed_mps == pytest.approx(12.547847)
     for case in cases:
-        assert len(case.observations) >= 50
+        settings = case.load_scenario().settings
+        # one whole episode: one observation per planning period (20 s / 0.2 s = 100)
+        assert len(case.observations) == round(settings.duration_s / settings.planner.period_s)
+        # a budget for committed files: measured 27.3 to 32.7 kB, so a 3x margin
         assert (PROBLEM_DIR / f"{case.name}.json").stat().st_size < 100_000
         first = case.observations[0]
         assert observation_from_dict(observation_to_dict(first)) == first
@@ -80,22 +85,39 @@ def test_quick_json_structure(quick: dict) -> None:
         "intersection",
         "traffic_light",
     }
+    cases = {c.scenario: c for c in load_cases() if c.name in document["settings"]["cases"]}
     for row in document["results"]:
         assert row["planner"] == "branch"
         assert set(row["default"]) == ROUTE_KEYS
         assert set(row["reference"]) == ROUTE_KEYS
-        assert row["default"]["cycles"] >= 50 and row["reference"]["cycles"] >= 1
-        assert row["ratio_pairs"] >= 1 and row["ratio_median"] > 1.0
+        # quick mode: the default route replays the whole case, the reference one cycle of it
+        assert row["default"]["cycles"] == len(cases[row["scenario"]].observations)
+        assert row["ratio_pairs"] == row["reference"]["cycles"] == 1
+        # the reference is slower (the claim, not a timing target): 173x to 1807x in a quick run
+        assert row["ratio_median"] > 1.0
     assert {loop["scenario"] for loop in document["closed_loop"]} == {
         "merge",
         "intersection",
         "traffic_light",
     }
     for loop in document["closed_loop"]:
-        assert loop["real_time_factor"] > 0.0 and not loop["collision"]
-    assert document["peak_memory_mb"]["worker"] > 0.0
+        settings = load_scenario(loop["scenario"]).settings
+        # the whole episode ran (20 s, 100 cycles), timed: simulated over wall time
+        assert loop["duration_s"] == pytest.approx(settings.duration_s)
+        assert loop["planning_cycles"] == round(settings.duration_s / settings.planner.period_s)
+        assert loop["real_time_factor"] == pytest.approx(loop["duration_s"] / loop["wall_s"])
+        assert not loop["collision"]
+    # the closed loops ran in one worker, one after the other: its peak is theirs (435 MB)
+    peaks = [loop["peak_rss_mb"] for loop in document["closed_loop"]]
+    assert document["peak_memory_mb"]["worker"] == max(peaks) > 0.0
     assert "merge_p95_ms<=40" in document["targets"]
-    assert bench.format_table(document).count("\n") > 5
+    lines = bench.format_table(document).splitlines()
+    # a default and a reference line per result, a line per closed loop and per target
+    scenarios = {row["scenario"] for row in document["results"]}
+    route_lines = [line for line in lines if line.split(" ", 1)[0] in scenarios]
+    assert len(route_lines) == 2 * len(document["results"])
+    assert sum(line.startswith("closed loop ") for line in lines) == len(document["closed_loop"])
+    assert sum(line.startswith("target ") for line in lines) == len(document["targets"])
     table = bench.format_markdown(document)
     rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
     assert len(rows) == 1 + len(document["results"])  # header + one row per result
@@ -108,7 +130,8 @@ def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
     for row in quick["results"]:
         for route in ("default", "reference"):
             stats = row[route]
-            assert stats["checked_cycles"] >= 1
+            # quick mode checks the default route on cycles 0, 2 and the reference's one cycle
+            assert stats["checked_cycles"] == (3 if route == "default" else stats["cycles"])
             assert stats["answer_mismatches"] == 0, (row["scenario"], route)
             assert stats["max_du0_mps2"] <= tolerances["u0_mps2"]
             assert stats["max_dcost_rel"] <= tolerances["cost_rel"]

@@ -26,18 +26,19 @@ def test_ballistic_steps_compose_for_constant_input() -> None:
     for _ in range(4):
         s, v = vehicle.step(s, v, -1.5, 0.05)
     s_once, v_once = vehicle.step(0.0, 5.0, -1.5, 0.2)
+    # equal in exact arithmetic; measured 0 m and 9e-16 m/s apart (round-off of 4 steps)
     assert (s, v) == pytest.approx((s_once, v_once), abs=1e-12)
 
 
 def test_no_reverse_limits_braking_at_standstill() -> None:
-    assert vehicle.no_reverse(0.2, -5.0, DT) == pytest.approx(-2.0)
-    assert vehicle.no_reverse(0.0, -5.0, DT) == pytest.approx(0.0)
-    assert vehicle.no_reverse(3.0, -5.0, DT) == pytest.approx(-5.0)
+    assert vehicle.no_reverse(0.2, -5.0, DT) == pytest.approx(-0.2 / DT)  # max(-5, -v/dt) = -2
+    assert vehicle.no_reverse(0.0, -5.0, DT) == pytest.approx(0.0)  # -v/dt = 0
+    assert vehicle.no_reverse(3.0, -5.0, DT) == pytest.approx(-5.0)  # -v/dt = -30 < -5
 
 
 def test_velocity_tracking_by_hand() -> None:
     assert humans.velocity_tracking(8.0, 12.0, PARAMS) == pytest.approx(0.5 * 4.0)
-    assert humans.velocity_tracking(14.0, 12.0, PARAMS) == pytest.approx(-1.0)
+    assert humans.velocity_tracking(14.0, 12.0, PARAMS) == pytest.approx(0.5 * -2.0)
 
 
 def test_vehicle_following_close_leader_dominates() -> None:
@@ -57,10 +58,10 @@ def test_policy_bounds_courtesy_limit_and_accel() -> None:
     # AV just ahead and much slower: raw -0.5*10 + 0.25*(2-10) = -7, limited to -3
     u = humans.policy_acceleration(follow, PARAMS, 0.0, 12.0, 2.0, 2.0, DT, av_ahead=True)
     assert u == pytest.approx(-3.0)
-    # AV behind: the follow policy ignores it and tracks
+    # AV behind: the follow policy ignores it and tracks: 0.5 * (12 - 12) = 0
     u = humans.policy_acceleration(follow, PARAMS, 0.0, 12.0, -2.0, 2.0, DT, av_ahead=False)
     assert u == pytest.approx(0.0)
-    # Far below reference: acceleration limited to accel_max
+    # Far below reference: raw 0.5 * 12 = 6, limited to accel_max = 2
     u = humans.policy_acceleration(follow, PARAMS, 0.0, 0.0, -50.0, 0.0, DT)
     assert u == pytest.approx(2.0)
 
@@ -74,7 +75,7 @@ def test_stop_policy_by_hand_and_at_standstill() -> None:
     u = humans.policy_acceleration(stop, PARAMS, -2.0, 0.0, 0.0, 0.0, DT)
     assert u == pytest.approx(0.0)
     u = humans.policy_acceleration(stop, PARAMS, -2.0, 0.05, 0.0, 0.0, DT)
-    assert -0.5 <= u <= 0.0
+    assert -0.05 / DT <= u <= 0.0  # no_reverse's floor -v/dt = -0.5; measured -0.0025 m/s^2
 
 
 def test_policy_symbolic_equals_float() -> None:
@@ -87,7 +88,7 @@ def test_policy_symbolic_equals_float() -> None:
         expected = humans.policy_acceleration(
             follow, PARAMS, xh_f, vh_f, xa_f, va_f, DT, av_ahead=xa_f >= xh_f
         )
-        assert float(f(*state)) == pytest.approx(expected, abs=1e-12)
+        assert float(f(*state)) == pytest.approx(expected, abs=1e-12)  # measured 0 apart
 
 
 DP = decision.DecisionParams(
@@ -114,8 +115,8 @@ def test_time_to_cover_by_hand() -> None:
 def test_ct_stop_by_hand_and_as_v_goes_to_zero() -> None:
     # d = 40, v = 10: (40 - 100/8) / sqrt(100 + 0.25)
     assert decision.ct_stop(40.0, 10.0, DP) == pytest.approx(27.5 / math.sqrt(100.25))
-    # standing HV: finite, large (it has all the time it wants to stop)
-    assert decision.ct_stop(40.0, 0.0, DP) == pytest.approx(80.0)
+    # standing HV: finite, large (it has all the time it wants to stop): 40 / sqrt(0 + 0.25)
+    assert decision.ct_stop(40.0, 0.0, DP) == pytest.approx(40.0 / 0.5)
 
 
 def test_ct_cross_by_hand() -> None:
@@ -137,13 +138,15 @@ def test_p_cross_limits() -> None:
     assert far == pytest.approx(0.7 + 0.3 / (1 + math.exp(decision.ct_stop(40.0, 10.0, DP))))
     # AV arriving right now at speed: crossing unlikely.
     close = decision.p_cross(5.0, 15.0, 40.0, 58.0, 10.0, DP)
+    # CT_cross = 0.33 - 4.28 = -3.95 s, CT_stop = 2.75 s: 0.7 sig(-3.95) + 0.3 sig(-2.75) = 0.031
     assert close < 0.1
     # HV that can no longer stop (CT_stop < 0) and AV far: crossing almost sure.
     committed = decision.p_cross(500.0, 0.0, 5.0, 23.0, 14.0, DP)
     ct_s = (5.0 - 14.0**2 / 8.0) / math.sqrt(14.0**2 + 0.25)
     assert ct_s < 0.0
-    assert committed == pytest.approx(0.7 * (1 - 1e-12) + 0.3 / (1 + math.exp(ct_s)), abs=1e-9)
-    assert committed > 0.9
+    # CT_cross = 500 / 0.5 - 1.55 = 998.45 s: its sigmoid is 1 - e^-998, 1.0 in double precision
+    assert committed == pytest.approx(0.7 + 0.3 / (1 + math.exp(ct_s)), abs=1e-12)
+    assert committed > 0.9  # 0.7 + 0.3 sig(1.39) = 0.940; any CT_stop < 0 gives > 0.85
     for value in (far, close, committed):
         assert 0.0 <= value <= 1.0
 
@@ -155,7 +158,7 @@ def test_p_cross_monotone_in_av_speed_and_differentiable() -> None:
     values = [float(f(v)[0]) for v in (4.0, 8.0, 12.0, 16.0)]
     assert values == sorted(values, reverse=True)  # faster AV -> less crossing
     for v in (0.0, 4.0, 12.0):
-        assert float(f(v)[1]) <= 0.0
+        assert float(f(v)[1]) <= 0.0  # 0 at v = 0, where sqrt(v^2 + eps^2) is flat
         assert float(f(v)[0]) == pytest.approx(decision.p_cross(45.0, v, 40.0, 58.0, 10.0, DP))
 
 
@@ -172,5 +175,5 @@ def test_symbolic_sigmoid_stays_finite_far_out() -> None:
     f = ca.Function("s", [x], [sigmoid(x), ca.gradient(sigmoid(x), x)])
     for value, expected in ((-2000.0, 0.0), (2000.0, 1.0), (0.3, sigmoid(0.3))):
         out, slope = (float(v) for v in f(value))
-        assert out == pytest.approx(expected, abs=1e-12)
+        assert out == pytest.approx(expected, abs=1e-12)  # measured 0 apart at all three
         assert math.isfinite(slope)

@@ -12,6 +12,7 @@ import pytest
 
 from sumo_branch.sumo import netbuild
 from sumo_branch.sumo.geometry import (
+    LENGTH_TOLERANCE_M,
     SHIPPED_ROUTES,
     conflict_point,
     network_summary,
@@ -27,6 +28,7 @@ from sumo_branch.sumo.netbuild import (
     network_path,
 )
 
+#: [m] below net.xml's 0.01 m resolution, so any written change shows (measured <= 6e-14 m).
 TOL_M = 1e-3
 #: Junction radius given on the nodes [m].
 RADIUS_M = 4.0
@@ -191,7 +193,7 @@ def test_route_lengths_add_up(name: str) -> None:
             sum(lane.getLength() for lane in internal), abs=TOL_M
         )
         assert geometry.length_m - geometry.junction_exit_m == pytest.approx(last, abs=TOL_M)
-        # Internal lanes are short but present.
+        # Short but present: measured 8.0 (light), 11.2 (crossing), <= 17.36 m (merge), 2.6 m margin
         assert 0.0 < geometry.junction_exit_m - geometry.junction_entry_m < 20.0
 
 
@@ -203,11 +205,13 @@ def test_merge_geometry() -> None:
     # hv_in is straight from x = -300: its length is 300 minus the junction's shortening.
     hv_lane = net.getLane("hv_in_0")
     shortening = -hv_lane.getShape()[-1][0]
-    assert shortening >= RADIUS_M
+    assert shortening >= RADIUS_M  # 12.79 m = 3.2 m lane / tan(20 deg) + RADIUS_M, measured
     assert human.junction_entry_m == pytest.approx(300.0 - shortening, abs=TOL_M)
+    # measured 287.21 m: 280 has 7.2 m margin; the upper bound repeats shortening >= RADIUS_M
     assert 280.0 < human.junction_entry_m < 300.0 - RADIUS_M
     # The on-ramp arrives at 20 degrees.
     (x0, y0), (x1, y1) = net.getLane("av_in_0").getShape()[:2]
+    # 0.01 m coordinates move a 287 m segment by <= 0.0026 deg; measured 20.00018 deg
     assert math.degrees(math.atan2(y1 - y0, x1 - x0)) == pytest.approx(20.0, abs=0.01)
     # Both routes leave the junction onto the same edge `out`, at its start.
     out_length = net.getLane("out_0").getLength()
@@ -243,7 +247,7 @@ def test_intersection_internal_lanes_cross() -> None:
     assert point is not None
     assert ego.junction_entry_m < point.s_a_m < ego.junction_exit_m
     assert human.junction_entry_m < point.s_b_m < human.junction_exit_m
-    # Straight one-way roads: ego drives along y = -w/2, the human along x = +w/2.
+    # Straight one-way roads: ego drives along y = -w/2, the human along x = +w/2 (w = 3.2 m).
     assert (point.x_m, point.y_m) == pytest.approx((1.6, -1.6), abs=TOL_M)
     assert ego.junction_entry_m == pytest.approx(300.0 - RADIUS_M, abs=TOL_M)
     # Only the straight connections exist.
@@ -255,7 +259,7 @@ def test_traffic_light_geometry() -> None:
     geometry = route_geometry(_net("traffic_light"), SHIPPED_ROUTES["traffic_light"]["ego"])
     assert geometry.junction_entry_m == pytest.approx(300.0 - RADIUS_M, abs=TOL_M)
     assert geometry.junction_exit_m == pytest.approx(300.0 + RADIUS_M, abs=TOL_M)
-    assert geometry.length_m == pytest.approx(550.0, abs=TOL_M)
+    assert geometry.length_m == pytest.approx(300.0 + 250.0, abs=TOL_M)  # nodes at -300, 250
 
 
 def test_unknown_edge_raises() -> None:
@@ -275,10 +279,11 @@ def test_read_net_is_cached() -> None:
 
 def test_summary_differences_tolerance() -> None:
     base = {"a": {"length_m": 10.0, "type": "x"}, "b": [1.0, "y"]}
-    assert (
-        summary_differences(base, {"a": {"length_m": 10.0005, "type": "x"}, "b": [1.0, "y"]}) == []
-    )
-    diffs = summary_differences(base, {"a": {"length_m": 10.01, "type": "z"}, "c": 1})
+    # half the default tolerance (1e-3 m) passes, ten times it does not
+    within, beyond = 10.0 + LENGTH_TOLERANCE_M / 2, 10.0 + 10 * LENGTH_TOLERANCE_M
+    same = {"a": {"length_m": within, "type": "x"}, "b": [1.0, "y"]}
+    assert summary_differences(base, same) == []
+    diffs = summary_differences(base, {"a": {"length_m": beyond, "type": "z"}, "c": 1})
     assert any(d.startswith("a.length_m") for d in diffs)
     assert any(d.startswith("a.type") for d in diffs)
     assert any(d.startswith("b:") and "missing" in d for d in diffs)

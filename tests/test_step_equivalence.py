@@ -34,7 +34,9 @@ def test_sumo_step_equals_model_step_for_the_av_and_the_hv() -> None:
         s_next, v_next = vehicle.step(
             r[prefix].to_numpy()[:-1], r[speed].to_numpy()[:-1], r[accel].to_numpy()[:-1], dt
         )
+        # measured <= 2.8e-14 m; an Euler step would be off by u dt^2 / 2 = 7.5e-3 m at 1.5 m/s^2
         np.testing.assert_allclose(r[prefix].to_numpy()[1:], s_next, atol=1e-6)
+        # measured 0 m/s: SUMO is given setSpeed(v + u dt) and applies it as is
         np.testing.assert_allclose(r[speed].to_numpy()[1:], v_next, atol=1e-9)
 
 
@@ -48,5 +50,6 @@ def test_two_sumo_steps_equal_one_model_step_of_twice_the_length() -> None:
         r["ego_u_mps2"].to_numpy()[:-1],
         0.2,
     )
+    # measured <= 1.4e-14 m and 0 m/s; Euler at 0.2 s would be off by 1.5 * 0.2^2 / 2 = 0.03 m
     np.testing.assert_allclose(r["ego_xi_m"].to_numpy()[1:], s_next, atol=1e-6)
     np.testing.assert_allclose(r["ego_v_mps"].to_numpy()[1:], v_next, atol=1e-9)

@@ -14,6 +14,7 @@ import pytest
 
 from sumo_branch.cli import main
 from sumo_branch.planners import Observation, Plan, planner_names, register_planner
+from sumo_branch.scenario import load_scenario
 from sumo_branch.study import (
     WALL_CLOCK_COLUMNS,
     StudyResults,
@@ -108,14 +109,16 @@ def test_rows_carry_grid_point_switches_seed_and_initial_state(reference: StudyR
     assert list(episodes["seed"]) == [0, 1, 0, 1]
     assert set(episodes["variant"]) == {"idm"} and not episodes["interaction"].isna().any()
     for column in ("ego.depart_speed_mps", "human.depart_speed_mps"):
-        assert episodes[column].between(11.0, 13.0).all()
-    assert (episodes["ego.depart_pos_m"] == 214.0).all()
+        assert episodes[column].between(11.0, 13.0).all()  # TINY's [initial] range [m/s]
+    # not drawn by TINY: the merge scenario's own departure (214 m)
+    merge = load_scenario("merge").settings
+    assert (episodes["ego.depart_pos_m"] == merge.ego.depart_pos_m).all()
     for column in ("closed_loop_cost", "solve_ms_median", "solve_ms_p95", "planning_cycles"):
         assert episodes[column].notna().all(), column
     assert (episodes["planning_cycles"] == 15).all()  # 3 s at a 0.2 s period
     # SUMO's tripinfo per vehicle and episode, the XML kept with the per-run prefix.
     trips = reference.trips
-    assert set(trips["id"]) == {"ego", "human"} and len(trips) == 8
+    assert set(trips["id"]) == {"ego", "human"} and len(trips) == 2 * len(episodes)
     for column in ("duration", "routeLength", "timeLoss", "waitingTime", "departDelay"):
         assert trips[column].notna().all(), column
     for episode_id in episodes["episode_id"]:
@@ -165,6 +168,7 @@ def test_failed_episodes_are_recorded_and_retried(tmp_path: Path) -> None:
     study = load_study_file(write_study(tmp_path, text))
     out = tmp_path / "out"
     outcome = run_study(study, out, workers=2, progress=False)
+    # 2 planners x 2 grid points x 2 seeds; only idm at 259.6 m can run
     assert (outcome.ran, outcome.ok, outcome.failed) == (8, 2, 6)
     episodes = load_study(out).episodes
     failed = episodes[episodes["status"] == "failed"]
@@ -172,7 +176,8 @@ def test_failed_episodes_are_recorded_and_retried(tmp_path: Path) -> None:
     invalid = failed[failed["human.s_br_m"] == 400.0]["error"]
     assert len(invalid) == 4
     assert invalid.str.contains("ScenarioError: .*human.s_br_m: 400 m must lie", regex=True).all()
-    raised = failed[(failed["planner"] == "study_test_raises") & (failed["human.s_br_m"] < 300)]
+    valid = failed["human.s_br_m"] == 259.6  # the grid point before the merge point
+    raised = failed[(failed["planner"] == "study_test_raises") & valid]
     assert raised["error"].str.contains("RuntimeError: planner exploded on purpose").all()
     assert episodes[episodes["status"] == "ok"]["planner"].eq("idm").all()
     # A rerun retries exactly the failed ones.
@@ -246,9 +251,9 @@ def test_cli_study_report_and_figures(
     report = capsys.readouterr().out
     assert "study tiny: 4 episodes (0 failed)" in report
     lines = [line for line in report.splitlines() if line.startswith("merge ")]
-    assert len(lines) == 2 and all("±" in line for line in lines)
+    assert len(lines) == 2 and all("±" in line for line in lines)  # one per grid point
     aggregate = pd.read_csv(tmp_path / "report.csv")
-    assert list(aggregate["episodes"]) == [2, 2]
+    assert list(aggregate["episodes"]) == [2, 2]  # TINY's 2 seeds per grid point
 
     figures = tmp_path / "figures"
     assert main(["figures", str(out), "--out", str(figures)]) == 0
@@ -257,7 +262,23 @@ def test_cli_study_report_and_figures(
     # The other studies' figure: cost per planner variant (and grid point).
     names += [p.name for p in cost_per_variant(reference, figures / "boxes.png")]
     assert sorted(p.name for p in figures.iterdir()) == sorted(names)
-    assert all((figures / n).stat().st_size > 1000 for n in names)
+    # more than blank axes: 14.6 / 5.0 kB (PNG / PDF), measured 31-38 / 14-17 kB for these
+    blank = _blank_axes_sizes(tmp_path / "blank")
+    assert all((figures / n).stat().st_size > blank[Path(n).suffix] for n in names)
+
+
+def _blank_axes_sizes(directory: Path) -> dict[str, int]:
+    """File sizes [B] per suffix of one empty axes at matplotlib's default size (6.4 x 4.8
+    in, larger than the tiny study's 6.4 x 4.2 and 6.4 x 4.4 in), saved as the figures are."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sumo_branch.figures import save_figure
+
+    fig, _ = plt.subplots()
+    return {p.suffix: p.stat().st_size for p in save_figure(fig, directory / "blank.png")}
 
 
 def test_another_study_in_the_same_directory_is_refused(

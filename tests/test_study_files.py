@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from sumo_branch.cli import main
+from sumo_branch.scenario import load_scenario
 from sumo_branch.study import StudyError, load_study_file, plan_study, shipped_studies
 from sumo_branch.study.plan import draw_initial, run_order
 
@@ -79,7 +80,7 @@ def test_initial_conditions_are_reproducible_and_shared_by_planners(tmp_path: Pa
     by_point: dict[tuple[int, int], set[float]] = {}
     for spec in specs:
         speed = spec.initial["ego.depart_speed_mps"]
-        assert 11.0 <= speed <= 13.0
+        assert 11.0 <= speed <= 13.0  # TINY's [initial] range [m/s]
         assert spec.overrides["ego.depart_speed_mps"] == speed
         assert draw_initial(study, spec.grid_index, spec.seed) == {"ego.depart_speed_mps": speed}
         by_point.setdefault((spec.grid_index, spec.seed), set()).add(speed)
@@ -88,8 +89,9 @@ def test_initial_conditions_are_reproducible_and_shared_by_planners(tmp_path: Pa
     again = plan_study(load_study_file(write(tmp_path, text)))
     assert [s.fingerprint() for s in again] == [s.fingerprint() for s in specs]
     assert [s.seed for s in run_order(specs)] == sorted(s.seed for s in specs)
-    # The human's initial state is in every row, unchanged from the scenario.
-    assert {s.initial["human.depart_speed_mps"] for s in specs} == {12.0}
+    # The human's initial state is in every row, unchanged from the scenario (12 m/s).
+    human = load_scenario("merge").settings.human
+    assert {s.initial["human.depart_speed_mps"] for s in specs} == {human.depart_speed_mps}
 
 
 BAD = [

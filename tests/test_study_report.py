@@ -18,12 +18,14 @@ from sumo_branch.study.tables import normalise_dtypes
     ("dof", "quantile"), [(1, 12.706), (9, 2.262), (30, 2.042), (40, 2.021), (120, 1.980)]
 )
 def test_t_quantiles(dof: int, quantile: float) -> None:
+    # 5e-4: the 3-decimal table values; 1e-3: the expansion's error beyond 30 dof (7e-5 here)
     assert t_quantile_975(dof) == pytest.approx(quantile, abs=1.5e-3)
 
 
 def test_mean_ci_by_hand() -> None:
     mean, half, n = mean_ci([1.0, 2.0, 3.0, 4.0, float("nan")])
     assert (mean, n) == (2.5, 4)
+    # t(3 dof) is the table's 3.182 (exact 3.18245 is 1.4e-4 off, beyond rel 1e-4); measured 0
     assert half == pytest.approx(3.182 * math.sqrt(5.0 / 3.0) / 2.0, rel=1e-4)
     assert math.isnan(mean_ci([5.0])[1]) and mean_ci([])[2] == 0
 
@@ -70,12 +72,13 @@ def test_aggregate_per_variant_and_grid_point() -> None:
     ]  # fmt: skip
     last = table.iloc[3]
     assert (last["episodes"], last["failed_episodes"], last["closed_loop_cost_n"]) == (3, 1, 2)
+    # costs 1 and 11 (seed 2 failed): mean 6, variance (5^2 + 5^2) / 1 = 50, t(1 dof) = 12.706
     assert last["closed_loop_cost_mean"] == pytest.approx(6.0)
     assert last["closed_loop_cost_ci95"] == pytest.approx(12.706 * math.sqrt(50.0) / math.sqrt(2))
     first = table.iloc[0]
-    assert (first["collisions"], first["solver_failures"]) == (1, 3)
-    assert first["solve_ms_median"] == 2.0
-    assert first["solve_ms_p95"] == pytest.approx(3.9)
+    assert (first["collisions"], first["solver_failures"]) == (1, 3)  # seed 1; 0 + 1 + 2
+    assert first["solve_ms_median"] == 2.0  # median of 1, 2, 3 ms
+    assert first["solve_ms_p95"] == pytest.approx(3.9)  # p95 of 2, 3, 4 ms: 3 + 0.9 * (4 - 3)
     assert math.isnan(first["min_gap_m_mean"])
 
 
@@ -84,4 +87,4 @@ def test_format_report_lists_every_group() -> None:
     assert text.splitlines()[0].startswith("study hand: 12 episodes (1 failed)")
     rows = [line for line in text.splitlines() if line.startswith("traffic_light")]
     assert len(rows) == 4
-    assert "10.00 ± " in rows[0]
+    assert "10.00 ± " in rows[0]  # branch at p_red 0: mean of 0, 10, 20

@@ -112,13 +112,14 @@ class TestKnown:
 class TestHelpers:
     @pytest.mark.parametrize(
         ("dt_obs", "dt", "steps"), [(0.6, 0.2, 3), (0.5, 0.2, 3), (0.0, 0.2, 0), (0.2, 0.1, 2)]
-    )
+    )  # ceil(dt_obs / dt) steps
     def test_observation_steps(self, dt_obs: float, dt: float, steps: int) -> None:
         assert observation_steps(dt_obs, dt) == steps
 
     def test_steps_left(self) -> None:
+        # 1e-12 s is round-off (below the tree's 1e-9 tolerance): it must not add a step
         assert steps_left(0.4 + 1e-12, 0.2) == 2
-        assert steps_left(0.3, 0.2) == 2
+        assert steps_left(0.3, 0.2) == 2  # ceil(1.5)
         assert steps_left(-0.1, 0.2) == 0
 
     def test_branching_step(self) -> None:
