@@ -1,9 +1,16 @@
-"""Closed loop in SUMO with every planner and scenario over many seeds (slow; run by CI).
+"""Closed loop in SUMO with every MPC planner and scenario over randomised episodes (slow;
+run by CI).
 
-The HV's decision is sampled as in the simulator (one draw per seed). Every episode must
-be collision-free, respect the red light and have no unhandled solver failure: a cycle
-whose solve failed must have been handled by the safe fallback (``Plan.fallback``), and
-the fallback must stay rare.
+Each seed draws its own initial state from the scenario's ``[initial]`` ranges
+(``Scenario.with_random_initial``: both vehicles' departure positions and speeds, the
+HV's reference speed before ``s_br`` and its branching point; the light's ``s_br``), as
+``sumo-branch run --random-initial`` does, and its own decision draw. So every seed is
+its own episode, not a re-draw of the decision on one fixed start. The planner is built
+for each drawn scenario (its NLPs are cached per model, so this costs no rebuild).
+
+Every episode must be collision-free (our gap check and SUMO's own list), respect the red
+light, have no unhandled solver failure (a failed cycle must be handled by the safe
+fallback, ``Plan.fallback``) and need no fallback at all.
 """
 
 from __future__ import annotations
@@ -22,18 +29,29 @@ pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
 
 def _episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]:
-    """Run episodes in one worker process (one libsumo per process)."""
+    """Run randomised episodes in one worker process (one libsumo per process)."""
     from sumo_branch.cosim import run_episode
     from sumo_branch.planners import make_planner
     from sumo_branch.scenario import load_scenario
 
-    scenario = load_scenario(scenario_name)
-    planner = make_planner(planner_name, scenario)  # built once, warm across episodes
+    base = load_scenario(scenario_name)
     summaries = []
     for seed in seeds:
+        initial = base.random_initial(seed)
+        scenario = base.with_overrides(**initial)
+        planner = make_planner(planner_name, scenario)
         result = run_episode(scenario, planner, seed=seed)
         unhandled = sum(1 for _, p in result.plans if p.status != "ok" and not p.fallback)
-        summaries.append({**result.summary, "unhandled_failures": unhandled})
+        first = result.records.iloc[0]
+        summaries.append(
+            {
+                **result.summary,
+                "initial": initial,
+                "unhandled_failures": unhandled,
+                "first_ego_s_m": float(first["ego_s_m"]),
+                "first_ego_v_mps": float(first["ego_v_mps"]),
+            }
+        )
     return summaries
 
 
@@ -48,20 +66,51 @@ def closed_loop() -> dict[tuple[str, str], list[dict]]:
 
 
 @pytest.mark.parametrize("scenario_name", SCENARIOS)
+def test_every_seed_draws_its_own_initial_state(
+    closed_loop: dict[tuple[str, str], list[dict]], scenario_name: str
+) -> None:
+    """The draws differ from seed to seed, are the same for every planner (paired
+    comparisons), lie in the stated ranges, and are what SUMO actually started from."""
+    from sumo_branch.scenario import load_scenario
+
+    ranges = load_scenario(scenario_name).settings.initial
+    per_planner = [closed_loop[(scenario_name, p)] for p in PLANNERS]
+    draws = [tuple(sorted(s["initial"].items())) for s in per_planner[0]]
+    assert len(set(draws)) == SEEDS, f"{scenario_name}: repeated initial states"
+    for summaries in per_planner[1:]:
+        assert [tuple(sorted(s["initial"].items())) for s in summaries] == draws
+    for summaries in per_planner:
+        for s in summaries:
+            assert set(s["initial"]) == set(ranges)
+            for key, value in s["initial"].items():
+                low, high = ranges[key]
+                assert low <= value <= high, (key, value)
+            # The AV's first recorded state is the drawn departure (SUMO inserted it
+            # there, at that speed; 1e-6: the draw's rounding).
+            ego_pos = s["initial"].get("ego.depart_pos_m")
+            if ego_pos is not None:
+                assert s["first_ego_s_m"] == pytest.approx(ego_pos, abs=1e-6)
+            assert s["first_ego_v_mps"] == pytest.approx(s["initial"]["ego.depart_speed_mps"])
+
+
+@pytest.mark.parametrize("scenario_name", SCENARIOS)
 @pytest.mark.parametrize("planner_name", PLANNERS)
-def test_every_planner_is_safe_over_many_seeds(
+def test_every_planner_is_safe_over_randomised_episodes(
     closed_loop: dict[tuple[str, str], list[dict]], scenario_name: str, planner_name: str
 ) -> None:
     summaries = closed_loop[(scenario_name, planner_name)]
     assert len(summaries) == SEEDS
     for s in summaries:
-        label = f"{scenario_name}/{planner_name}/seed {s['seed']}"
-        assert not s["collision"], (label, s["min_gap_m"])
+        label = f"{scenario_name}/{planner_name}/seed {s['seed']} {s['initial']}"
+        assert not s["collision"], (label, s["min_gap_m"], s["sumo_collisions"])
         assert not s["red_light_violation"], label
         assert s["unhandled_failures"] == 0, label
-        assert s["fallbacks"] <= 0.05 * s["planning_cycles"], (label, s["fallbacks"])
+        # No fallback at all: measured 0 in 36 000 cycles of these 360 episodes
+        # (2026-12-16). A fallback is a cycle no combination solved; the fallback itself is
+        # tested on constructed failures in test_mpc.py, here the planner must not need it.
+        assert s["fallbacks"] == 0, (label, s["fallbacks"], s["solver_failures"])
         if s["hv_decision"] != "red":  # a red light may hold the AV past the episode's end
             assert s["travel_time_s"] is not None, f"{label}: the AV never got through"
-    if SEEDS >= 30:  # the rarest outcome has p > 0.15: 30 seeds all alike has p < 0.01
+    if SEEDS >= 30:  # the rarest outcome has p >= 0.15: 30 seeds all alike has p < 0.01
         decisions = {s["hv_decision"] for s in summaries}
         assert len(decisions) > 1, f"{scenario_name}: all {SEEDS} seeds drew {decisions}"
