@@ -270,6 +270,15 @@ def test_cli_random_initial_json(capsys: pytest.CaptureFixture) -> None:
     assert plain["closed_loop_cost"] != summary["closed_loop_cost"]
 
 
+def test_cli_plan_random_initial_json(capsys: pytest.CaptureFixture) -> None:
+    import json
+
+    args = ["plan", "traffic_light", "--planner", "idm", "--seed", "4", "--random-initial"]
+    assert main([*args, "--at", "0.0", "--json"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert document["initial"] == load_scenario("traffic_light").random_initial(4)
+
+
 @pytest.mark.parametrize("seed", ["-1", "x"])
 def test_cli_refuses_a_bad_seed_before_any_work(seed: str, capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(SystemExit) as info:
