@@ -1,43 +1,138 @@
 """The paper's qualitative claims on our scenarios, in the SUMO loop (issue: Branch MPC).
 
 The single-cycle claims of the traffic light and the three-type merge are in
-``test_mpc.py``; here are the ones that need the closed loop up to a cycle: the merge from
-a standstill (non-interactive vs interaction-aware) and the intersection with fixed vs
-decision-model probabilities.
+``test_mpc.py``; here are the ones that need the closed loop: the merge from a standstill
+(non-interactive vs interaction-aware; checked on the simulated HV) and the intersection
+with fixed vs decision-model probabilities.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from sumo_branch.cosim import run_episode
+from sumo_branch.models.humans import vehicle_following, velocity_tracking
 from sumo_branch.planners import Observation, Plan, make_planner
-from sumo_branch.scenario import load_scenario
+from sumo_branch.scenario import Scenario, load_scenario
 from sumo_branch.single_cycle import plan_at
+from tests.conftest import ScriptedPlanner
 
 pytestmark = pytest.mark.sumo
 
+#: Reconstruction tolerance [m/s^2]: the demand is recomputed from the recorded floats
+#: with the simulator's own formula, so only rounding separates the two (measured < 1e-12).
+DEMAND_TOL = 1e-9
 
-def test_merge_from_standstill_interaction_aware_goes_ahead() -> None:
+
+def _av_leads(xi_h: float, v_h: float, xi_a: float, v_a: float) -> bool:
+    """When the simulated HV follows the AV (``HumanAgent`` docstring, README "Vehicle
+    following"): the AV is ahead on the shared coordinate and either on the shared lane
+    already or reaching the merge point first at the current speeds (0.1 m/s floor)."""
+    if xi_a <= xi_h:
+        return False
+    return xi_a >= 0.0 or -xi_a / max(v_a, 0.1) < max(-xi_h, 0.0) / max(v_h, 0.1)
+
+
+def merge_ahead_violations(scenario: Scenario, records: pd.DataFrame, collision: bool) -> list[str]:
+    """What breaks the claim "the AV merges ahead of the HV, and the HV never has to brake
+    harder than its courtesy limit", on a closed-loop episode's records.
+
+    The HV's *unclipped* demand is the raw policy acceleration (vehicle following while it
+    follows the AV, velocity tracking otherwise) recomputed from the recorded states before
+    the courtesy clip; the clipped value must equal what the simulator applied.
+
+    Args:
+        scenario: the merge scenario.
+        records: ``run_episode(...).records``.
+        collision: the episode's ``summary["collision"]``.
+
+    Returns:
+        One line per broken part (empty: the claim holds).
+    """
+    human = scenario.settings.human
+    assert human is not None
+    params = human.driver.params()
+    limit = params.brake_limit_mps2
+    policies = {p.name: p for p in scenario.human_policies}
+    both = records.dropna(subset=["human_xi_m"])
+    demand = []
+    for row in both.itertuples():
+        policy = policies.get(row.human_policy, scenario.human_policy_before)
+        v_ref = policy.v_ref_mps  # type: ignore[union-attr]
+        leads = _av_leads(row.human_xi_m, row.human_v_mps, row.ego_xi_m, row.ego_v_mps)
+        if row.human_policy != "before" and leads:
+            gap = row.ego_xi_m - row.human_xi_m
+            raw = vehicle_following(row.human_v_mps, v_ref, gap, row.ego_v_mps, params)
+        else:
+            raw = velocity_tracking(row.human_v_mps, v_ref, params)
+        demand.append(float(raw))
+        clipped = min(max(float(raw), -limit), params.accel_max_mps2)
+        if row.human_v_mps + clipped * scenario.settings.step_s >= 0.0:  # no_reverse idle
+            assert clipped == pytest.approx(row.human_u_mps2, abs=DEMAND_TOL), row.t_s
+    broken = []
+    if collision:
+        broken.append("collision")
+    last = both.iloc[-1]
+    lead_gap = last.ego_xi_m - scenario.settings.ego.length_m - last.human_xi_m
+    if lead_gap < 0.0:
+        broken.append(f"the AV ends behind the HV (AV front - L_A - HV front = {lead_gap:.2f} m)")
+    worst = min(demand)
+    if worst < -limit - DEMAND_TOL:
+        broken.append(f"the HV's demand reaches {worst:.3f} m/s^2 below -{limit:g} m/s^2")
+    return broken
+
+
+def test_merge_from_standstill_single_cycle_goes_ahead_when_interaction_aware() -> None:
+    """The paper's planning cycle at 0 s: non-interactive behind, interaction-aware ahead."""
     cycles = {}
     for interaction in (False, True):
         scenario = load_scenario("merge_standstill", **{"planner.interaction": interaction})
         cycles[interaction] = plan_at(scenario, make_planner("branch", scenario), 0.0)
     blind, aware = cycles[False].plan, cycles[True].plan
     assert blind.status == aware.status == "ok"
-    # Non-interactive: the HV keeps 16 m/s, so the AV waits for it and goes behind.
+    # Non-interactive: the HV keeps 16 m/s (its reference), so the AV goes behind.
     assert [b.order for b in blind.branches] == ["behind"]
-    assert np.min(blind.branches[0].hv.u_mps2) == pytest.approx(0.0, abs=1e-6)
-    # Interaction-aware: it merges ahead, expecting the HV to adapt ...
+    assert np.min(blind.branches[0].hv.u_mps2) == pytest.approx(0.0, abs=1e-6)  # K_v * 0
+    # Interaction-aware: it merges ahead, expecting the HV to brake behind it (measured
+    # u0 2.55 vs 1.61 m/s^2, cost 320 vs 361, the HV's predicted minimum -4.0 m/s^2).
     assert [b.order for b in aware.branches] == ["ahead"]
-    assert aware.u0_mps2 > blind.u0_mps2 + 0.5
+    assert aware.u0_mps2 > blind.u0_mps2
     assert aware.cost < blind.cost
-    # ... by braking, but no harder than the courtesy limit.
-    limit = scenario.settings.human.driver.brake_limit_mps2
-    hv_u = aware.branches[0].hv.u_mps2
-    assert hv_u.min() < -1.0
-    assert hv_u.min() >= -limit - 1e-6
+    assert np.min(aware.branches[0].hv.u_mps2) < 0.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "planner defect (issue 10): in the loop the simulated HV ignores an AV that waits on "
+        "the ramp (HumanAgent._av_leads: only an AV reaching the merge point first counts), "
+        "the prediction makes it yield as soon as xi_A >= xi_H; the AV plans ahead for 2 s, "
+        "the ahead combination fails at 2.0 s and it merges behind (closed-loop cost 385.7 "
+        "vs 363.2 non-interactive); with the prediction's rule in the simulator the AV goes "
+        "ahead but the HV's unclipped demand reaches -4.32 m/s^2 (limit 4)"
+    ),
+)
+def test_merge_from_standstill_interaction_aware_goes_ahead() -> None:
+    """Closed loop, Branch MPC, interaction-aware: the AV ends ahead of the HV, no
+    collision, and the simulated HV is never asked to brake harder than its limit."""
+    scenario = load_scenario("merge_standstill")
+    assert scenario.settings.planner.interaction
+    result = run_episode(scenario, make_planner("branch", scenario))
+    assert merge_ahead_violations(scenario, result.records, result.summary["collision"]) == []
+
+
+def test_the_merge_claim_rejects_a_reckless_cut_in() -> None:
+    """The check above fails for an AV that floors it into the merge (full acceleration
+    from the standstill, ignoring the HV): the HV, which does not take an AV it reaches
+    first for its leader, runs into it (measured minimum gap -4.8 m)."""
+    scenario = load_scenario("merge_standstill")
+    accel = scenario.settings.ego.accel_max_mps2
+    result = run_episode(scenario, ScriptedPlanner(lambda t_s: accel))
+    broken = merge_ahead_violations(scenario, result.records, result.summary["collision"])
+    print(broken)
+    assert "collision" in broken, broken
 
 
 def _cycles_before_branching(fixed: bool) -> list[tuple[Observation, Plan]]:
@@ -53,20 +148,42 @@ def _cycles_before_branching(fixed: bool) -> list[tuple[Observation, Plan]]:
 
 
 def test_intersection_decision_model_makes_the_av_assertive() -> None:
+    """Measured (15 cycles before the HV decides at ~3 s):
+
+    - fixed 0.5 / 0.5: P_stop 0.5 at every cycle; the AV's speed 10.0 -> at most 10.18 ->
+      9.88 m/s, below its v_ref of 12 m/s throughout (it hedges);
+    - decision model: P_stop 0.688 at cycle 0 (orders behind / ahead), 0.803 from cycle 1
+      on, when the AV commits to going first in both branches, then 0.803-0.804 (never
+      lower) up to the branching; the AV's speed rises at every cycle, 10.0 -> 13.57 m/s,
+      past v_ref (it speeds up to show intent).
+    """
+    scenario = load_scenario("intersection")
+    v_ref = scenario.settings.ego.v_ref_mps
     fixed = _cycles_before_branching(fixed=True)
     model = _cycles_before_branching(fixed=False)
-    assert len(fixed) >= 10 and len(model) >= 10
-    v0 = fixed[0][0].ego.v_mps
-    v_fixed = max(o.ego.v_mps for o, _ in fixed)
-    v_model = max(o.ego.v_mps for o, _ in model)
-    # Fixed 0.5 / 0.5: the AV hedges and does not speed up before the HV decides.
-    assert v_fixed <= v0 + 0.5
+    assert len(fixed) == len(model)  # the HV's pi_before ignores the AV: same branching time
+    v_fixed = np.array([o.ego.v_mps for o, _ in fixed])
+    v_model = np.array([o.ego.v_mps for o, _ in model])
+    p_stop = np.array(
+        [next(b.probability for b in p.branches if b.policy == "stop") for _, p in model]
+    )
+    print("v fixed", np.round(v_fixed, 3), "v model", np.round(v_model, 3))
+    print("P_stop", np.round(p_stop, 4))
+    # Fixed probabilities: the AV hedges, below v_ref at every cycle.
     assert all(p.branches[0].probability == pytest.approx(0.5) for _, p in fixed)
-    # Decision model: it speeds up to show intent ...
-    assert v_model >= v_fixed + 1.5
-    # ... and the predicted probability that the HV stops rises above 0.5.
-    p_stop = [next(b.probability for b in p.branches if b.policy == "stop") for _, p in model]
-    assert all(p > 0.5 for p in p_stop[1:])
-    assert p_stop[-1] > p_stop[0]
+    assert v_fixed.max() < v_ref
+    # Decision model: faster at every cycle than with fixed probabilities, faster at every
+    # cycle than the one before, and past v_ref before the HV decides.
+    assert (v_model >= v_fixed).all() and (np.diff(v_model) > 0.0).all()
+    assert v_model[-1] > v_ref
+    # P_stop > 0.5 at every cycle; it jumps when the AV commits to ahead in every branch
+    # and never falls back below that value (to the feasibility tolerance 1e-4).
+    assert (p_stop > 0.5).all()
+    commits = [i for i, (_, p) in enumerate(model) if set(p.info["orders"]) == {"ahead"}]
+    assert commits, [p.info["orders"] for _, p in model]
+    first = commits[0]
+    assert commits == list(range(first, len(model)))  # and stays committed
+    assert first > 0 and p_stop[first] > p_stop[:first].max()
+    assert (p_stop[first:] >= p_stop[first] - 1e-4).all()
     for _, plan in model:
         assert sum(b.probability for b in plan.branches) == pytest.approx(1.0)

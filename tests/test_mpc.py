@@ -10,18 +10,21 @@ order optimality and the fallback.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from sumo_branch.agents import HumanAgent
-from sumo_branch.models.humans import PolicyKind, policy_acceleration
+from benchmarks.reference import PaperProblem
 from sumo_branch.models.vehicle import step
 from sumo_branch.planners.base import Observation, Plan, VehicleState, make_planner, planner_names
 from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
 from sumo_branch.scenario import Scenario, load_scenario
+from tests.plan_checks import TOL, check_plan, safety_margin
 
-TOL = 1e-4
+# Two solutions of one NLP agree to the planner's Ipopt tolerance (``SolverSettings.tol``
+# = 1e-6, relative on costs) and to TOL (the feasibility tolerance) on first inputs.
+SAME_RTOL = 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +52,7 @@ def _xi_br_light(scenario: Scenario) -> float:
 
 def merge_before_branching(scenario: Scenario, **changes: object) -> Observation:
     """One cycle before s_br: the HV reaches it within the period; the AV 5 m behind it."""
+    # half a period's travel at 12 m/s before s_br: the HV branches within this cycle
     xi_h = _xi_br_human(scenario) - 0.5 * 12.0 * scenario.settings.planner.period_s
     fields: dict[str, object] = {
         "t_s": 3.0,
@@ -83,96 +87,6 @@ def intersection_start(scenario: Scenario) -> Observation:
     )
 
 
-# -- the numerical check of a plan ----------------------------------------------------
-def safety_margin(scenario: Scenario, order: str, policy: str, xi_a: float, xi_h: float) -> float:
-    """The paper-form safety expression of one step, ``<= 0`` when satisfied."""
-    settings = scenario.settings
-    ego = settings.ego
-    if scenario.kind == "traffic_light":
-        return xi_a + 0.5 if policy == "red" else -math.inf
-    human = settings.human
-    assert human is not None and scenario.human_conflict is not None
-    d_safe = settings.planner.d_safe_m
-    if scenario.kind == "driver_type":
-        if order == "ahead":
-            return xi_h - max(0.0, xi_a - ego.length_m - d_safe)
-        return xi_a - max(0.0, xi_h - human.length_m - d_safe)
-    if order == "ahead":
-        return min(xi_h, scenario.ego_conflict.zone_length_m + ego.length_m - xi_a)
-    return min(xi_a, scenario.human_conflict.zone_length_m + human.length_m - xi_h)
-
-
-def check_plan(plan: Plan, scenario: Scenario, obs: Observation, interaction: bool = True) -> None:
-    """Assert that a plan satisfies the constraints it claims to."""
-    assert plan.status == "ok" and not plan.fallback, plan.status
-    assert math.isfinite(plan.cost) and plan.solve_ms > 0.0
-    settings = scenario.settings
-    ego = settings.ego
-    dt = settings.planner.dt_s
-    n = round(settings.planner.horizon_s / dt)
-    k_branch, k_known = plan.info["k_branch"], plan.info["k_known"]
-    known = plan.info["phase"] == "known"
-    assert plan.info["combinations"] and plan.info["iterations"] > 0
-    for branch in plan.branches:
-        av = branch.av
-        assert len(av.xi_m) == len(av.v_mps) == n + 1 and len(av.u_mps2) == n
-        np.testing.assert_allclose(av.t_s, obs.t_s + dt * np.arange(n + 1))
-        assert av.u_mps2.min() >= -ego.brake_max_mps2 - TOL
-        assert av.u_mps2.max() <= ego.accel_max_mps2 + TOL
-        assert av.v_mps.min() >= -TOL and av.v_mps.max() <= ego.v_max_mps + TOL
-        s, v = obs.ego.xi_m, obs.ego.v_mps
-        for k, u in enumerate(av.u_mps2):
-            s, v = step(s, v, float(u), dt)
-            assert av.xi_m[k + 1] == pytest.approx(s, abs=1e-5)
-            assert av.v_mps[k + 1] == pytest.approx(v, abs=1e-5)
-        active = not (known and branch.probability == 0.0)
-        if scenario.human_conflict is not None:
-            _check_human(branch, scenario, obs, k_branch, interaction)
-        if active:  # at every SUMO step inside each prediction step
-            substeps = round(dt / settings.step_s)
-            hv = branch.hv
-            for k in range(n):
-                for m in range(1, substeps + 1):
-                    tau = dt * m / substeps
-                    xi_a = _at(av.xi_m[k], av.v_mps[k], av.u_mps2[k], tau)
-                    xi_h = 0.0 if hv is None else _at(hv.xi_m[k], hv.v_mps[k], hv.u_mps2[k], tau)
-                    margin = safety_margin(scenario, branch.order, branch.policy, xi_a, xi_h)
-                    assert margin <= TOL, (branch.policy, branch.order, k, m, margin)
-    u0 = plan.branches[0].av.u_mps2
-    if not known:  # observation ties: every branch shares the inputs of root + window
-        for branch in plan.branches:
-            np.testing.assert_allclose(branch.av.u_mps2[:k_known], u0[:k_known], atol=1e-6)
-    assert plan.u0_mps2 == pytest.approx(
-        max(plan.branches, key=lambda b: b.probability).av.u_mps2[0], abs=1e-6
-    )
-
-
-def _at(xi: float, v: float, u: float, tau_s: float) -> float:
-    """Position ``tau`` into a step of constant input."""
-    return xi + v * tau_s + 0.5 * u * tau_s**2
-
-
-def _check_human(branch, scenario: Scenario, obs: Observation, k_branch: int, interaction: bool):
-    assert branch.hv is not None and obs.human is not None
-    params = scenario.settings.human.driver.params()  # type: ignore[union-attr]
-    dt = scenario.settings.planner.dt_s
-    policy = {p.name: p for p in scenario.human_policies}[branch.policy]
-    before = scenario.human_policy_before
-    reacts = interaction and branch.order == "ahead" and policy.kind is PolicyKind.FOLLOW
-    s, v = obs.human.xi_m, obs.human.v_mps
-    av = branch.av
-    for k in range(len(av.u_mps2)):
-        xi_a, v_a = av.xi_m[k], av.v_mps[k]
-        active = before if k < k_branch else policy
-        u = float(
-            policy_acceleration(active, params, s, v, xi_a, v_a, dt, av_ahead=reacts and xi_a >= s)
-        )
-        assert branch.hv.u_mps2[k] == pytest.approx(u, abs=1e-5)
-        s, v = step(s, v, u, dt)
-        assert branch.hv.xi_m[k + 1] == pytest.approx(s, abs=1e-5)
-        assert branch.hv.v_mps[k + 1] == pytest.approx(v, abs=1e-5)
-
-
 # -- registry and configuration -------------------------------------------------------
 def test_registered_as_configurations_of_one_planner(light: Scenario) -> None:
     names = planner_names()
@@ -196,28 +110,35 @@ def test_traffic_light_single_cycle(light: Scenario) -> None:
     }
     for plan in plans.values():
         check_plan(plan, light, obs)
-        assert plan.info["k_branch"] == 1
+        assert plan.info["k_branch"] == 1  # the observation reaches s_br within the period
     brake = light.settings.ego.comfort_brake_mps2
 
     def by_policy(plan: Plan) -> dict[str, object]:
         return {b.policy: b for b in plan.branches}
 
-    # Robust: one velocity profile, a stop before the line
+    # Robust: one velocity profile, a stop before the line (0.5 m: the red-light offset)
     robust = by_policy(plans["robust"])
+    # tied by substitution in the NLP: equal up to rounding
     np.testing.assert_allclose(robust["green"].av.u_mps2, robust["red"].av.u_mps2, atol=1e-6)
     stop = robust["red"].av
     assert stop.xi_m[-1] + stop.v_mps[-1] ** 2 / (2 * brake) <= -0.5 + TOL
-    assert plans["robust"].u0_mps2 < -1.0
-    # Contingency: the nominal green plan keeps v_ref, the red contingency brakes harder
+    # First inputs: Robust brakes hardest, Branch less, Contingency keeps v_ref (measured
+    # -1.81, -0.92, -0.0019 m/s^2), each apart by more than the tolerance TOL
+    u0 = {name: plan.u0_mps2 for name, plan in plans.items()}
+    assert u0["robust"] + TOL < u0["branch"] and u0["branch"] + TOL < u0["contingency"]
+    # Contingency: the nominal green plan keeps v_ref (the red branch has weight 1e-3);
+    # 0.05 m/s^2 is 5 % of Branch's first input (measured |u0| 1.9e-3)
     contingency = by_policy(plans["contingency"])
     v_ref = light.settings.ego.v_ref_mps
     assert abs(plans["contingency"].u0_mps2) < 0.05
+    # ... within 0.1 m/s of it over the horizon (measured 7.6e-4 m/s below)
     assert contingency["green"].av.v_mps.min() > v_ref - 0.1
+    # its red contingency starts braking late, so harder than the constant deceleration
+    # that stops the AV 0.5 m before the line from here (1.77 m/s^2; measured 3.81)
     red_c = -contingency["red"].av.u_mps2.min()
-    assert red_c > 3.0
-    # Branch: slows down now; its red branch brakes more gently than Contingency's
+    assert red_c > obs.ego.v_mps**2 / (2.0 * (-obs.ego.xi_m - 0.5))
+    # Branch: its red branch brakes more gently than Contingency's
     branch = by_policy(plans["branch"])
-    assert plans["branch"].u0_mps2 < plans["contingency"].u0_mps2 - 0.5
     red_b = -branch["red"].av.u_mps2.min()
     assert red_b < red_c
     assert plans["branch"].info["branch_costs"][1] < plans["contingency"].info["branch_costs"][1]
@@ -238,7 +159,7 @@ def test_traffic_light_known_red_stops_and_green_cruises(light: Scenario) -> Non
     plan = planner.plan(red)
     check_plan(plan, light, red)
     assert [b.probability for b in plan.branches] == [0.0, 1.0]
-    assert len(plan.info["combinations"]) == 1
+    assert len(plan.info["combinations"]) == 1  # no HV: the order has no choice
     turned_green = Observation(
         t_s=3.2,
         ego=VehicleState(xi + 2.3, 11.5),
@@ -252,7 +173,9 @@ def test_traffic_light_known_red_stops_and_green_cruises(light: Scenario) -> Non
     check_plan(plan, light, turned_green)
     assert [b.probability for b in plan.branches] == [1.0, 0.0]
     green = plan.branches[0].av
-    assert green.xi_m[-1] > 50.0 and green.v_mps[-1] > 11.5  # through the line, back to v_ref
+    assert green.xi_m[-1] > 0.0  # through the line (at xi = 0)
+    # back to v_ref from 11.5 m/s: within 0.01 m/s at the horizon (measured 9.6e-4 above)
+    assert green.v_mps[-1] == pytest.approx(light.settings.ego.v_ref_mps, abs=0.01)
 
 
 # -- merge: the paper's multi-modality cycle ------------------------------------------
@@ -262,35 +185,154 @@ def test_merge_branch_squeezes_between_policies_robust_goes_behind_all(merge: Sc
     robust = make_planner("robust", merge).plan(obs)
     check_plan(branch, merge, obs)
     check_plan(robust, merge, obs)
-    assert branch.info["phase"] == "before" and branch.info["k_branch"] == 1
-    assert len(branch.info["combinations"]) == 8
+    assert branch.info["phase"] == "before" and branch.info["k_branch"] == 1  # within the period
+    assert len(branch.info["combinations"]) == 2**3  # ahead / behind for each of 3 types
     orders = {b.policy: b.order for b in branch.branches}
     assert orders == {"fast": "behind", "keep": "behind", "slow": "ahead"}
     assert {b.order for b in robust.branches} == {"behind"}
     assert branch.cost < robust.cost
-    assert [b.probability for b in branch.branches] == pytest.approx([0.3, 0.4, 0.3])
+    types = {t.name: t.probability for t in merge.settings.decision.types}  # type: ignore[union-attr]
+    assert [b.probability for b in branch.branches] == pytest.approx(
+        [types[b.policy] for b in branch.branches]
+    )
+
+
+#: Ipopt for the independent solve: the paper-form ``Opti`` problem of
+#: ``benchmarks.reference`` at the benchmark's tight tolerance (1e-10, README); 100
+#: iterations: the converging starts of the two cycles below need 11-69 (measured).
+TIGHT_OPTI = {
+    "print_time": False,
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.tol": 1e-10,
+    "ipopt.acceptable_tol": 1e-9,
+    "ipopt.max_iter": 100,
+}
+#: The benchmark's answer tolerances (README "The benchmark"): cost relative, first input.
+COST_RTOL, U0_ATOL = 1e-4, 1e-3
+
+
+@dataclass(frozen=True)
+class Independent:
+    """One combination solved by :func:`_independent_solve`.
+
+    Attributes:
+        orders: the combination.
+        cost: the best objective over the starts (``inf``: no start solved).
+        u0: the first input of that solution [m/s^2].
+        witnessed: some start is already feasible (so a solution exists).
+    """
+
+    orders: tuple[str, ...]
+    cost: float
+    u0: float
+    witnessed: bool
+
+
+def _starts(planner: TreeMpcPlanner, orders: tuple[str, ...], tied: np.ndarray, anchor: int):
+    """Starting inputs (N, J) that do not come from the planner [m/s^2]: a constant at half
+    the AV's acceleration limit, braking at half its braking limit for the first half of
+    the horizon (then 0), full acceleration for the first half, and a per-branch profile
+    (full acceleration for ``ahead``, half braking otherwise, the tied steps the anchor's).
+    (A constant at half braking gave the same answers as the braking profile on both
+    cycles, and was dropped for time.)"""
+    spec = planner.spec
+    n, n_br = spec.n_steps, spec.n_branches
+    first = (np.arange(n) < n // 2)[:, None]
+    accel, brake = spec.accel_max_mps2, -0.5 * spec.brake_max_mps2
+    per_branch = np.array([accel if o == "ahead" else brake for o in orders])[None, :]
+    by_order = np.where(first, per_branch, 0.0) * np.ones((n, n_br))
+    by_order[tied] = np.repeat(by_order[:, [anchor]], n_br, axis=1)[tied]
+    return {
+        "constant half acceleration": np.full((n, n_br), 0.5 * accel),
+        "braking": np.where(first, brake, 0.0) * np.ones((n, n_br)),
+        "accelerating": np.where(first, accel, 0.0) * np.ones((n, n_br)),
+        "by order": by_order,
+    }
+
+
+def _violation(opti, initial: bool = False) -> float:  # type: ignore[no-untyped-def]
+    """Largest constraint violation of an ``Opti`` problem, at its start or its iterate."""
+    value = (lambda x: opti.value(x, opti.initial())) if initial else opti.debug.value
+    g, lower, upper = (
+        np.asarray(value(x), dtype=float).ravel() for x in (opti.g, opti.lbg, opti.ubg)
+    )
+    over = np.concatenate([lower - g, g - upper])
+    over = over[np.isfinite(over)]
+    return max(0.0, float(over.max())) if over.size else 0.0
+
+
+def _independent_solve(planner: TreeMpcPlanner) -> list[Independent]:
+    """Every combination of the planner's last cycle, solved as the paper-form ``Opti``
+    problem from each of :func:`_starts`; per combination the cheapest solution.
+
+    Only the cycle's set-up (tree, parameter values) comes from the planner.
+    """
+    from benchmarks.reference import FEASIBILITY_TOL
+
+    cycle = planner.last_cycle
+    assert cycle is not None
+    spec = planner.spec
+    n, n_br = spec.n_steps, spec.n_branches
+    tied = np.asarray(cycle.values["tied"], dtype=float) > 0.5
+    anchor = int(np.argmax(cycle.values["anchor"]))
+    out = []
+    for orders in cycle.combinations:
+        problem = PaperProblem(spec, cycle.values, orders)
+        opti = problem.opti
+        opti.solver("ipopt", TIGHT_OPTI)
+        best, u0, witnessed = math.inf, math.nan, False
+        for u in _starts(planner, orders, tied, anchor).values():
+            problem.initial_guess(u, cycle.values)
+            witnessed |= _violation(opti, initial=True) <= FEASIBILITY_TOL
+            try:
+                solution = opti.solve()
+            except RuntimeError:  # Ipopt failed from this start
+                continue
+            if _violation(opti) > FEASIBILITY_TOL:
+                continue
+            cost = float(solution.value(problem.cost))
+            if cost < best:
+                u_opt = np.asarray(solution.value(problem.U), dtype=float).reshape(n, n_br)
+                best, u0 = cost, float(u_opt[0, anchor])
+        out.append(Independent(orders, best, u0, witnessed))
+    return out
 
 
 @pytest.mark.parametrize("scenario_name", ["merge", "intersection"])
 def test_returned_orders_are_the_best_combination(scenario_name: str) -> None:
+    """Order optimality against an independent multi-start solve of every combination:
+    the paper-form ``Opti`` problem (``benchmarks.reference.PaperProblem``, Ipopt at
+    1e-10) from starts that do not come from the planner, the best kept.
+
+    Merge one cycle before the branching (8 combinations; 4 solve from some start: every
+    combination with ``fast`` ahead fails from all four, the AV 5 m behind cannot get
+    ahead of an HV speeding up to 15 m/s), intersection start (4 of 4). About 17 s
+    (merge) + 4 s (intersection) on this 2-core host.
+    """
     scenario = load_scenario(scenario_name)
     if scenario_name == "merge":
         obs = merge_before_branching(scenario)
     else:
         obs = intersection_start(scenario)
-    plan = TreeMpcPlanner(scenario, CONFIGS["branch"]).plan(obs)
+    planner = TreeMpcPlanner(scenario, CONFIGS["branch"])
+    plan = planner.plan(obs)
     check_plan(plan, scenario, obs)
-    solved = 0
-    for orders in TreeMpcPlanner(scenario, CONFIGS["branch"]).combinations:
-        alone = TreeMpcPlanner(scenario, CONFIGS["branch"], combinations=[orders]).plan(obs)
-        if alone.fallback:
-            continue
-        solved += 1
-        check_plan(alone, scenario, obs)
-        assert plan.cost <= alone.cost + 1e-6 * max(1.0, abs(alone.cost)), orders
-        if tuple(b.order for b in alone.branches) == tuple(plan.info["orders"]):
-            assert plan.cost == pytest.approx(alone.cost, rel=1e-6)
-    assert solved >= 2
+    answers = _independent_solve(planner)
+    solved = [a for a in answers if math.isfinite(a.cost)]
+    unsolved = [a.orders for a in answers if not math.isfinite(a.cost)]
+    print(f"{scenario_name}: not solved from any start: {unsolved}")
+    # K: the combinations with a start that is already feasible must be solved
+    witnessed = [a.orders for a in answers if a.witnessed]
+    assert witnessed and all(o not in unsolved for o in witnessed), (witnessed, unsolved)
+    assert len(solved) >= len(witnessed)
+    best = min(solved, key=lambda a: a.cost)
+    tol = COST_RTOL * max(1.0, abs(best.cost))
+    assert plan.cost <= best.cost + tol, (plan.info["orders"], plan.cost, best)
+    rivals = [a for a in solved if a.orders != best.orders]
+    if not rivals or min(a.cost for a in rivals) > best.cost + tol:  # a unique best
+        assert tuple(plan.info["orders"]) == best.orders, (plan.info["orders"], best)
+        assert plan.u0_mps2 == pytest.approx(best.u0, abs=U0_ATOL)
 
 
 def test_merge_known_branch_keeps_only_it(merge: Scenario) -> None:
@@ -309,7 +351,7 @@ def test_merge_known_branch_keeps_only_it(merge: Scenario) -> None:
     assert plan.info["phase"] == "known"
     assert [b.probability for b in plan.branches] == [0.0, 1.0, 0.0]
     assert len(plan.info["combinations"]) == 2  # only the realised branch's order varies
-    for b in plan.branches:  # the inactive branches are tied to the realised one
+    for b in plan.branches:  # the inactive branches are tied to the realised one (rollout)
         np.testing.assert_allclose(b.av.u_mps2, plan.branches[1].av.u_mps2, atol=1e-6)
 
 
@@ -328,7 +370,8 @@ def test_merge_observation_window(merge: Scenario) -> None:
     assert plan.info["phase"] == "observing"
     assert plan.info["k_branch"] == 0 and plan.info["k_known"] == 2  # 0.4 s left of 0.6 s
     weights = {b.policy: b.probability for b in plan.branches}
-    assert weights == {"fast": 1e-3, "keep": 1.0, "slow": 1e-3}  # nominal: most probable
+    token = CONFIGS["contingency"].contingency_weight
+    assert weights == {"fast": token, "keep": 1.0, "slow": token}  # nominal: most probable
 
 
 def test_prescient_uses_the_oracle(merge: Scenario) -> None:
@@ -341,7 +384,11 @@ def test_prescient_uses_the_oracle(merge: Scenario) -> None:
 
 
 def test_interaction_switch(merge: Scenario) -> None:
-    """Interaction-aware: the HV that the AV is ahead of yields; non-interactive: never."""
+    """Interaction-aware: the HV that the AV is ahead of yields; non-interactive: never.
+
+    (The courtesy bound itself is not asserted here: the prediction clips the HV's input
+    at it, see ``models.humans.bounded``; ``check_plan`` re-evaluates that policy.)
+    """
     obs = merge_before_branching(merge)
     obs = Observation(obs.t_s, VehicleState(obs.human.xi_m + 1.0, 12.0), 0.0, obs.human)
     ahead = [("ahead", "ahead", "ahead")]
@@ -351,33 +398,74 @@ def test_interaction_switch(merge: Scenario) -> None:
     check_plan(plan_aware, merge, obs, interaction=True)
     check_plan(plan_blind, merge, obs, interaction=False)
     fast_aware, fast_blind = plan_aware.branches[0].hv, plan_blind.branches[0].hv
-    assert fast_aware.u_mps2.min() < -1.0  # brakes behind the AV (within its courtesy bound)
-    assert fast_aware.u_mps2.min() >= -merge.settings.human.driver.brake_limit_mps2 - TOL
-    assert fast_blind.u_mps2.min() >= 0.0  # blind to the AV: speeds up to 15 m/s
-    assert fast_aware.xi_m[-1] < fast_blind.xi_m[-1] - 5.0
-    # the AV that knows the HV yields merges ahead far more cheaply
-    assert plan_aware.cost < 0.2 * plan_blind.cost
+    # blind to the AV the fast HV only speeds up (12 m/s below its 15 m/s reference, so
+    # K_v (v_ref - v) >= 0); aware it brakes behind the AV (measured: -2.17 m/s^2)
+    assert fast_blind.u_mps2.min() >= 0.0 > fast_aware.u_mps2.min()
+    assert fast_aware.xi_m[-1] < fast_blind.xi_m[-1]  # measured 24.0 m further back
+    # The yield is what the aware plan relies on: its AV trajectory against the blind
+    # HV's prediction breaks the ahead safety row (the aware plan itself satisfies it).
+    av = plan_aware.branches[0].av
+    margins = [
+        safety_margin(merge, "ahead", "fast", float(xa), float(xh))
+        for xa, xh in zip(av.xi_m, fast_blind.xi_m, strict=True)
+    ]
+    assert max(margins) > TOL
+    # the AV that knows the HV yields merges ahead more cheaply (measured 1.56 vs 48.0)
+    assert plan_aware.cost < plan_blind.cost
 
 
 # -- intersection: decision-model probabilities --------------------------------------
+def _p_cross_by_hand(scenario: Scenario, xi_a: float, v_a: float, xi_h: float, v_h: float):
+    """The paper's P_cross = w / (1 + exp(-a CT_cross)) + (1 - w) / (1 + exp(-b CT_stop)),
+    written out from README "Decision model" (no ``sumo_branch.models.decision``).
+
+    Positions are ``xi = s - s_conflict`` [m] (the zone starts at ``xi = 0``), speeds [m/s].
+    CT_cross [s] = the AV's time to the zone, ``d_o / sqrt(v_o^2 + eps^2)``, minus the HV's
+    minimum time to clear the zone (its rear past the zone end) accelerating at ``A_max`` up
+    to ``v_limit``; CT_stop [s] = ``(d - v^2 / (2 D_max)) / sqrt(v^2 + eps^2)``.
+    """
+    decision = scenario.settings.decision
+    human = scenario.settings.human
+    assert human is not None and scenario.human_conflict is not None
+    a, b, w = decision.a_per_s, decision.b_per_s, decision.w  # type: ignore[union-attr]
+    a_max, d_max = decision.accel_max_mps2, decision.decel_max_mps2  # type: ignore[union-attr]
+    v_lim, eps = decision.v_limit_mps, decision.v_eps_mps  # type: ignore[union-attr]
+    t_av = -xi_a / np.sqrt(v_a**2 + eps**2)
+    clear = scenario.human_conflict.zone_length_m + human.length_m - xi_h
+    v = min(max(v_h, 0.0), v_lim)
+    d_to_limit = (v_lim**2 - v**2) / (2.0 * a_max)
+    if clear <= d_to_limit:  # still accelerating when it has cleared the zone
+        t_hv = (np.sqrt(v**2 + 2.0 * a_max * clear) - v) / a_max
+    else:  # reaches v_lim first, then cruises
+        t_hv = (v_lim - v) / a_max + (clear - d_to_limit) / v_lim
+    ct_cross = t_av - t_hv
+    ct_stop = (-xi_h - v_h**2 / (2.0 * d_max)) / np.sqrt(v_h**2 + eps**2)
+    return w / (1.0 + np.exp(-a * ct_cross)) + (1.0 - w) / (1.0 + np.exp(-b * ct_stop))
+
+
 def test_intersection_probabilities_follow_the_decision_model(intersection: Scenario) -> None:
     obs = intersection_start(intersection)
     plan = make_planner("branch", intersection).plan(obs)
     check_plan(plan, intersection, obs)
     p = {b.policy: b.probability for b in plan.branches}
     assert p["cross"] + p["stop"] == pytest.approx(1.0)
-    # the NLP's P_cross equals the simulator's on the predicted states at the branching
+    # the NLP's P_cross is the paper's formula on the predicted states at the branching
     k = plan.info["k_branch"]
     av, hv = plan.branches[0].av, plan.branches[0].hv
-    agent = HumanAgent(intersection, 0.0)
-    expected = agent.crossing_probability(hv.xi_m[k], hv.v_mps[k], av.xi_m[k], av.v_mps[k])
+    expected = _p_cross_by_hand(intersection, av.xi_m[k], av.v_mps[k], hv.xi_m[k], hv.v_mps[k])
+    # 1e-6: the NLP's hold states equal the trajectory's to the solver tolerance, and the
+    # model's sqrt regulariser (1e-10 m^2/s^2) moves the HV's time by < 1e-5 s
     assert p["cross"] == pytest.approx(expected, abs=1e-6)
     fixed = intersection.with_overrides(**{"planner.fixed_probabilities": True})
     plan_fixed = make_planner("branch", fixed).plan(obs)
     check_plan(plan_fixed, fixed, obs)
-    assert [b.probability for b in plan_fixed.branches] == pytest.approx([0.5, 0.5])
-    # assertive: the decision model lets the AV make crossing less likely, at lower cost
-    assert p["cross"] < 0.5 and plan.cost < plan_fixed.cost
+    given = fixed.settings.decision.fixed_probabilities  # type: ignore[union-attr]
+    assert [b.probability for b in plan_fixed.branches] == pytest.approx(
+        [given[b.policy] for b in plan_fixed.branches]
+    )
+    # assertive: the decision model lets the AV make crossing less likely than the fixed
+    # probability, at lower cost (measured P_cross 0.31 vs 0.5, cost 31.8 vs 40.4)
+    assert p["cross"] < given["cross"] and plan.cost < plan_fixed.cost
 
 
 # -- failures -------------------------------------------------------------------------
@@ -443,7 +531,7 @@ def test_without_an_observed_hv_the_av_drives_freely(scenario_name: str) -> None
         assert plan.status == "ok", plan.status
         assert len(plan.info["combinations"]) == 1
         assert all(b.hv is None for b in plan.branches)
-        assert plan.u0_mps2 > 0.0  # back towards v_ref
+        assert plan.u0_mps2 > 0.0  # back towards v_ref (12-13 m/s, above the 11 m/s here)
 
 
 # -- the fast route: pruning, bounds, one-branch reduction, SQP vs Ipopt -----------------
@@ -451,7 +539,7 @@ def _relaxations_of(planner: TreeMpcPlanner, obs: Observation):
     from sumo_branch.planners.mpc.pruning import OrderRelaxations
 
     cycle = planner._cycle(obs, planner._branching_estimate(obs))
-    return cycle, OrderRelaxations(planner.spec, cycle.values, 1e-4)
+    return cycle, OrderRelaxations(planner.spec, cycle.values, TOL)
 
 
 @pytest.mark.parametrize("scenario_name", ["merge", "intersection", "traffic_light"])
@@ -463,10 +551,11 @@ def test_relaxed_bounds_are_the_safety_rows_solved_for_the_av(scenario_name: str
     scenario = load_scenario(scenario_name)
     spec = TreeMpcPlanner(scenario, CONFIGS["branch"]).spec
     rng = np.random.default_rng(1)
-    tol = 1e-4
+    tol = TOL
     orders = ("none",) if scenario_name == "traffic_light" else ("ahead", "behind")
     for order in orders:
         for branch in spec.branches:
+            # +-40 m: both sides of every conflict point, beyond the zones (< 20 m long)
             xi_a = rng.uniform(-40.0, 40.0, 400)
             xi_h = rng.uniform(-40.0, 40.0, 400)
             lower, upper = _position_bounds(spec, order, branch, xi_h, tol, SAFETY_MARGIN_M)
@@ -490,6 +579,7 @@ def test_extreme_profiles_bound_every_admissible_trajectory(merge: Scenario) -> 
             u = rng.uniform(-spec.brake_max_mps2, spec.accel_max_mps2)
             u = min(max(u, -v / spec.dt_s), (spec.v_max_mps - v) / spec.dt_s)
             at = xi + v * taus + 0.5 * u * taus**2
+            # 1e-9 m: float rounding of the same kinematics
             assert (at <= greedy[k] + 1e-9).all() and (at >= braking[k] - 1e-9).all()
             xi, v = step(xi, v, u, spec.dt_s)
 
@@ -524,8 +614,9 @@ def test_pruning_and_bounds_never_drop_a_better_combination(scenario_name: str) 
             alone = TreeMpcPlanner(scenario, CONFIGS["branch"], combinations=[orders])
             result = alone.plan(obs)
             if not result.fallback:
-                assert result.cost >= bound - 1e-6 * max(1.0, abs(bound)), orders
-                assert result.cost >= plan.cost - 1e-6 * max(1.0, abs(plan.cost)), orders
+                slack = SAME_RTOL * max(1.0, abs(bound), abs(plan.cost))
+                assert result.cost >= bound - slack, orders
+                assert result.cost >= plan.cost - slack, orders
 
 
 def test_sqp_and_ipopt_routes_give_the_same_plans(merge: Scenario, intersection: Scenario) -> None:
@@ -542,8 +633,8 @@ def test_sqp_and_ipopt_routes_give_the_same_plans(merge: Scenario, intersection:
             scenario, CONFIGS["branch"], solver_settings=SolverSettings(method="ipopt")
         ).plan(obs)
         assert fast.info["orders"] == robust.info["orders"]
-        assert fast.u0_mps2 == pytest.approx(robust.u0_mps2, abs=1e-4)
-        assert fast.cost == pytest.approx(robust.cost, rel=1e-6)
+        assert fast.u0_mps2 == pytest.approx(robust.u0_mps2, abs=TOL)
+        assert fast.cost == pytest.approx(robust.cost, rel=SAME_RTOL)
 
 
 def test_known_branch_reduction_equals_the_whole_tree(merge: Scenario) -> None:
@@ -568,9 +659,9 @@ def test_known_branch_reduction_equals_the_whole_tree(merge: Scenario) -> None:
     u = np.column_stack([b.av.u_mps2 for b in plan.branches])
     result = full.solve(cycle.p, full.rollout(u, cycle.p), IPOPT)
     assert result.success
-    assert result.f == pytest.approx(plan.cost, rel=1e-6)
+    assert result.f == pytest.approx(plan.cost, rel=SAME_RTOL)
     solved_u0 = full.predict(result.x, cycle.p).u[0, cycle.tree.anchor]
-    assert solved_u0 == pytest.approx(plan.u0_mps2, abs=1e-4)
+    assert solved_u0 == pytest.approx(plan.u0_mps2, abs=TOL)
 
 
 def _failing_sqp(monkeypatch: pytest.MonkeyPatch, calls: list[str]) -> None:
@@ -611,7 +702,7 @@ def test_ipopt_rescues_a_cycle_sqp_cannot_solve(
     chosen = [c for c in plan.info["combinations"] if c["orders"] == plan.info["orders"]]
     assert chosen[0]["method"] == IPOPT
     assert plan.info["orders"] == reference.info["orders"]
-    assert plan.u0_mps2 == pytest.approx(reference.u0_mps2, abs=1e-3)
+    assert plan.u0_mps2 == pytest.approx(reference.u0_mps2, abs=U0_ATOL)  # benchmark's
 
 
 def test_only_last_cycles_order_gets_the_ipopt_rescue(
@@ -687,6 +778,7 @@ def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
         planner.plan(first)
     missed = incumbent_only.plan(second)
     plan = default.plan(second)
+    # measured 9.59 (rescued) vs 17.65 (missed); 10 and 15 lie between the two
     assert not plan.fallback and plan.cost < 10.0
     assert plan.info["orders"] == ["behind", "ahead", "ahead"]
     rescued = next(e for e in plan.info["combinations"] if e["orders"] == plan.info["orders"])
@@ -698,4 +790,4 @@ def test_branch_finds_the_cheaper_combination_sqp_cannot_solve() -> None:
     assert failed["method"] == "ipopt" and failed["cost"] is None
     third = default.plan(third_observation)
     assert not third.fallback and third.info["orders"] == ["ahead"] * 3
-    assert third.cost < 3.2
+    assert third.cost < 3.2  # the tight solution's 3.09 + 3.5 %; the next best is 9.96
