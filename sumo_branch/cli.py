@@ -26,6 +26,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from . import cli_args
+
 EXIT_USAGE = 2
 EXIT_ERROR = 1
 
@@ -55,13 +57,17 @@ def _parser() -> argparse.ArgumentParser:
     _planner_options(run)
     run.add_argument(
         "--seed",
-        type=_seed,
+        type=cli_args.seed,
         help="episode seed: SUMO's --seed and the HV's (or the light's) decision draw; with "
         "--random-initial also the initial state",
     )
     _random_initial_option(run)
     run.add_argument("--gui", action="store_true", help="run sumo-gui (TraCI) instead of libsumo")
-    run.add_argument("--out", type=Path, help="write trajectories, summary and SUMO outputs here")
+    run.add_argument(
+        "--out",
+        type=cli_args.output_dir,
+        help="write trajectories, summary and SUMO outputs here (created first)",
+    )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     plan = commands.add_parser(
@@ -72,7 +78,7 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("scenario", help="shipped scenario name or path to a .toml")
     _planner_options(plan)
     plan.add_argument("--at", type=float, default=0.0, help="time of the cycle [s] (default 0)")
-    plan.add_argument("--seed", type=_seed, help="episode seed (as for run)")
+    plan.add_argument("--seed", type=cli_args.seed, help="episode seed (as for run)")
     _random_initial_option(plan)
     plan.add_argument("--json", action="store_true", help="print the Plan as one JSON object")
     plan.add_argument("--plot", type=Path, help="draw the cycle (PNG also writes a PDF)")
@@ -105,17 +111,6 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="use the scenario's fixed branch probabilities instead of the decision model",
     )
-
-
-def _seed(text: str) -> int:
-    """An episode seed: a non-negative integer (numpy and SUMO take no negative seed)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def _random_initial_option(parser: argparse.ArgumentParser) -> None:

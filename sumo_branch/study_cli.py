@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from . import cli_args
+
 COMMANDS: frozenset[str] = frozenset({"study", "report", "figures"})
 
 _EXIT_ERROR = 1
@@ -35,7 +37,9 @@ def add_commands(commands: Any) -> None:
     )
     study.add_argument("study", help="shipped study name (smoke, ...) or path to a .toml")
     study.add_argument(
-        "--workers", type=int, help="worker processes (default: all CPUs; ray: its CPUs)"
+        "--workers",
+        type=cli_args.positive_int,
+        help="worker processes, >= 1 (default: all CPUs; ray: its CPUs)",
     )
     study.add_argument(
         "--backend", choices=("process", "ray"), default="process", help="default: process"
@@ -43,10 +47,16 @@ def add_commands(commands: Any) -> None:
     study.add_argument("--address", help="Ray cluster address (with --backend ray)")
     study.add_argument("--out", type=Path, help="study directory (default: runs/<study name>)")
     study.add_argument(
-        "--max-episodes", type=int, metavar="K", help="run at most K of the missing episodes"
+        "--max-episodes",
+        type=cli_args.positive_int,
+        metavar="K",
+        help="run at most K of the missing episodes",
     )
     study.add_argument(
-        "--seeds", type=int, metavar="N", help="only the first N seeds of every grid point"
+        "--seeds",
+        type=cli_args.positive_int,
+        metavar="N",
+        help="only the first N seeds of every grid point",
     )
     study.add_argument(
         "--dry-run", action="store_true", help="print the plan and what is missing, run nothing"

@@ -285,3 +285,28 @@ def test_cli_refuses_a_bad_seed_before_any_work(seed: str, capsys: pytest.Captur
         main(["run", "merge", "--seed", seed])
     assert info.value.code == 2
     assert "--seed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (["study", "smoke", "--workers", "0"], "--workers"),
+        (["study", "smoke", "--max-episodes", "-2"], "--max-episodes"),
+        (["study", "smoke", "--seeds", "0"], "--seeds"),
+        (["run", "merge", "--out", "/proc/no/such/folder"], "--out"),
+    ],
+)
+def test_cli_refuses_bad_counts_and_folders_before_any_work(
+    argv: list[str], option: str, capsys: pytest.CaptureFixture
+) -> None:
+    """Exit 2 from argparse, so nothing ran (a run takes seconds, a study minutes)."""
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert f"argument {option}:" in capsys.readouterr().err
+
+
+def test_cli_run_out_creates_the_folder(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "new" / "nested"
+    assert main(["run", "traffic_light", "--planner", "idm", "--out", str(out)]) == 0
+    assert any(out.glob("traffic_light_idm_seed0_*summary.json"))

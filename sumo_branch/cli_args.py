@@ -1,0 +1,47 @@
+"""Argument types of the ``sumo-branch`` command: bad input stops before any work.
+
+Each type raises :class:`argparse.ArgumentTypeError`, so argparse prints one line naming
+the option and the reason and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def seed(text: str) -> int:
+    """An episode seed: a non-negative integer (numpy and SUMO take no negative seed)."""
+    value = _integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """A count that must be at least 1 (workers, episodes, seeds)."""
+    value = _integer(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def output_dir(text: str) -> Path:
+    """An output folder: created now (with its parents) and writable, so a run does not
+    fail only after the whole episode has been simulated."""
+    path = Path(text)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise argparse.ArgumentTypeError(f"cannot create {path}: {err.strerror}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{path} is not writable")
+    return path
+
+
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
