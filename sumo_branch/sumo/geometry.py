@@ -1,4 +1,4 @@
-"""Route and junction geometry of the shipped SUMO networks, read with sumolib.
+"""Route and junction geometry of SUMO networks, read with sumolib.
 
 This module only reads ``.net.xml`` files (sumolib); it never starts SUMO and must not
 import libsumo or traci, so planners and scenario loaders can use it without a running
@@ -8,6 +8,20 @@ Path lengths follow SUMO's odometer (``vehicle.getDistance``): they are measured
 *lengths* (the ``length`` attribute of each lane, which is what SUMO's movement uses) from
 position 0 of a route's first edge, through the internal junction lane(s), to the end of its
 last edge.
+
+Routes of any length (:func:`route_path`) drive one lane per edge and never change lanes
+(the controlled vehicles have lane-change mode 0). The lane on each edge is fixed by the
+*lane rule*: the vehicle departs on the rightmost lane of the first edge from which a chain
+of connections follows the whole route without a lane change, and at every junction it
+takes the rightmost target lane of its lane's connections to the next route edge from which
+that chain continues (a depth-first search, rightmost first). Only lanes that allow
+passenger cars count. On one-lane roads this is lane 0, as in the two-edge
+:func:`route_geometry`.
+
+Three conflict finders read a pair of routes (or one route) and return path lengths along
+each route, raising ``ValueError`` with a readable reason when the routes do not meet the
+way the finder needs: :func:`find_merge` (first shared lane), :func:`find_crossing` (first
+crossing of the routes' internal lanes) and :func:`find_signal` (first traffic light).
 """
 
 from __future__ import annotations
@@ -25,12 +39,22 @@ import sumolib
 __all__ = [
     "SHIPPED_ROUTES",
     "ConflictPoint",
+    "Crossing",
+    "LaneSpan",
+    "Merge",
+    "Passage",
     "RouteGeometry",
+    "RoutePath",
+    "Signal",
     "conflict_point",
+    "find_crossing",
+    "find_merge",
+    "find_signal",
     "network_summary",
     "read_net",
     "route_geometry",
     "route_internal_lanes",
+    "route_path",
     "summary_differences",
 ]
 
@@ -348,6 +372,539 @@ def conflict_point(
                     s_b_m=sb + u * dsb,
                 )
     return best
+
+
+# --------------------------------------------------------------------------------------
+# Routes of any length
+
+
+#: Vehicle class whose permissions decide which lanes a controlled vehicle may drive.
+VEHICLE_CLASS = "passenger"
+
+#: Crossings flatter than this are refused: their overlap formula grows as 1/sin(angle)
+#: and two lanes meeting that flat are a merge rather than a crossing [deg].
+MIN_CROSSING_ANGLE_DEG = 10.0
+
+
+@dataclass(frozen=True)
+class LaneSpan:
+    """One lane a route drives, with the path lengths where it starts and ends.
+
+    Attributes:
+        lane_id: SUMO lane id (``edge_index`` for normal lanes, ``:junction_...`` inside).
+        index: lane index on its edge (0 is the rightmost).
+        internal: whether it is an internal (junction) lane.
+        junction_id: the junction it lies in (internal lanes), else ``None``.
+        start_m: path length at its start [m].
+        end_m: path length at its end [m] (start plus the lane's ``length``).
+        width_m: lane width [m].
+    """
+
+    lane_id: str
+    index: int
+    internal: bool
+    junction_id: str | None
+    start_m: float
+    end_m: float
+    width_m: float
+
+
+@dataclass(frozen=True)
+class Passage:
+    """How a route passes one junction: from its incoming lane to its outgoing lane.
+
+    Attributes:
+        junction_id: the junction.
+        junction_type: its SUMO type (``priority``, ``traffic_light``, ...).
+        incoming_lane: the normal lane the route arrives on.
+        entry_m: path length at the end of the incoming lane (the stop line) [m].
+        exit_m: path length at the start of the outgoing lane [m].
+        internal_lanes: ids of the internal lanes driven, in order.
+        tls_id: the traffic light controlling the connection (``""``: none).
+        link_index: the connection's index in that light's state string (-1: none).
+    """
+
+    junction_id: str
+    junction_type: str
+    incoming_lane: str
+    entry_m: float
+    exit_m: float
+    internal_lanes: tuple[str, ...]
+    tls_id: str
+    link_index: int
+
+
+@dataclass(frozen=True)
+class RoutePath:
+    """Path-length description of a route of any number of edges (see the lane rule).
+
+    Attributes:
+        edges: the route's (normal) edge ids.
+        lanes: every lane driven, normal and internal, in order; contiguous in path length.
+        passages: one per junction crossed, in order.
+        length_m: total path length [m].
+        depart_lane: index of the lane on the first edge (the route file's ``departLane``).
+    """
+
+    edges: tuple[str, ...]
+    lanes: tuple[LaneSpan, ...]
+    passages: tuple[Passage, ...]
+    length_m: float
+    depart_lane: int
+
+
+@dataclass(frozen=True)
+class Merge:
+    """The first lane two routes share; its start is the merge point.
+
+    Attributes:
+        lane_id: the first shared lane.
+        ego_m: path length of its start along the first (AV's) route [m].
+        human_m: path length of its start along the second (HV's) route [m].
+    """
+
+    lane_id: str
+    ego_m: float
+    human_m: float
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """The first crossing of two routes' internal lanes, and its conflict zone.
+
+    The zone along each route (``*_entry_m`` to ``*_exit_m``) is the route's whole passage
+    through the junction of the crossing (incoming lane's end to outgoing lane's start),
+    extended if needed to cover the *overlap interval* ``s* - h .. s* + h`` around the
+    centerline crossing ``s*``, with, for crossing angle ``theta`` and lane widths
+    ``w_a`` (own) and ``w_b`` (other)::
+
+        h = (w_b / 2 + (w_a / 2) |cos theta|) / sin theta
+
+    the distance along the route over which a body as wide as its lane touches the other
+    lane's strip (straight lanes near the crossing). The overlap interval is kept in
+    ``*_overlap_m``.
+
+    Attributes:
+        junction_id: junction of the crossing.
+        x_m, y_m: centerline crossing point in network coordinates [m].
+        angle_deg: crossing angle of the centerlines, in (0, 90] [deg].
+        ego_lane, human_lane: the internal lanes that cross.
+        ego_entry_m, ego_exit_m: conflict zone along the first (AV's) route [m].
+        human_entry_m, human_exit_m: conflict zone along the second (HV's) route [m].
+        ego_overlap_m, human_overlap_m: the overlap intervals ``(s* - h, s* + h)`` [m].
+    """
+
+    junction_id: str
+    x_m: float
+    y_m: float
+    angle_deg: float
+    ego_lane: str
+    human_lane: str
+    ego_entry_m: float
+    ego_exit_m: float
+    human_entry_m: float
+    human_exit_m: float
+    ego_overlap_m: tuple[float, float]
+    human_overlap_m: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Signal:
+    """The first traffic-light-controlled junction on a route.
+
+    Attributes:
+        tls_id: id of the traffic light.
+        junction_id: the junction it controls on this route.
+        stop_line_m: path length of the end of the incoming lane (the stop line) [m].
+        lane_id: the incoming lane.
+        link_index: the route's connection in the light's state string.
+    """
+
+    tls_id: str
+    junction_id: str
+    stop_line_m: float
+    lane_id: str
+    link_index: int
+
+
+def _allowed(lane: Any) -> bool:
+    return bool(lane.allows(VEHICLE_CLASS))
+
+
+def _via_chain(net: sumolib.net.Net, net_file: Path | str, connection: Any) -> list[Any]:
+    """Internal lanes of one connection (a lane split at an internal junction included)."""
+    to_lane = connection.getToLane()
+    lanes: list[Any] = []
+    via_id = connection.getViaLaneID()
+    while via_id:
+        lane = net.getLane(via_id)
+        lanes.append(lane)
+        onward = [c for c in lane.getOutgoing() if c.getToLane() is to_lane] or [
+            c for c in lane.getOutgoing() if c.getTo() is to_lane.getEdge()
+        ]
+        if not onward:
+            raise ValueError(
+                f"{net_file}: internal lane {via_id!r} does not lead to lane {to_lane.getID()!r}"
+            )
+        via_id = onward[0].getViaLaneID()
+        if len(lanes) > 16:
+            raise ValueError(f"{net_file}: internal lane chain to {to_lane.getID()!r} does not end")
+    if not lanes:
+        raise ValueError(
+            f"{net_file}: connection {connection.getFromLane().getID()!r} -> "
+            f"{to_lane.getID()!r} has no internal lane (network built with --no-internal-links?)"
+        )
+    return lanes
+
+
+def _lane_chain(
+    net_file: Path | str, edges: Sequence[Any], route: tuple[str, ...]
+) -> list[tuple[Any, Any | None]]:
+    """The lane rule: ``(lane, connection to the next edge)`` per edge (see the module)."""
+    # Connections per edge position, from each allowed lane to an allowed lane of the next.
+    steps: list[dict[Any, list[Any]]] = []
+    for position, (here, there) in enumerate(itertools.pairwise(edges)):
+        connections = here.getConnections(there)
+        if not connections:
+            raise ValueError(
+                f"{net_file}: route {route!r}: edge {here.getID()!r} (position {position}) is "
+                f"not connected to edge {there.getID()!r}"
+            )
+        by_lane: dict[Any, list[Any]] = {}
+        for c in sorted(connections, key=lambda c: c.getToLane().getIndex()):
+            if _allowed(c.getFromLane()) and _allowed(c.getToLane()):
+                by_lane.setdefault(c.getFromLane(), []).append(c)
+        if not by_lane:
+            raise ValueError(
+                f"{net_file}: route {route!r}: no {VEHICLE_CLASS} lane of {here.getID()!r} "
+                f"connects to {there.getID()!r}"
+            )
+        steps.append(by_lane)
+
+    @functools.cache
+    def rest(position: int, lane: Any) -> tuple[tuple[Any, Any | None], ...] | None:
+        if position == len(steps):
+            return ((lane, None),)
+        for connection in steps[position].get(lane, []):
+            tail = rest(position + 1, connection.getToLane())
+            if tail is not None:
+                return ((lane, connection), *tail)
+        return None
+
+    first = sorted(
+        (lane for lane in edges[0].getLanes() if _allowed(lane)), key=lambda lane: lane.getIndex()
+    )
+    for lane in first:
+        chain = rest(0, lane)
+        if chain is not None:
+            return list(chain)
+    # Name the first junction the route cannot pass without a lane change.
+    reachable = set(first)
+    for position, by_lane in enumerate(steps):
+        onward = {c.getToLane() for lane in reachable for c in by_lane.get(lane, [])}
+        if not onward:
+            here, there = edges[position].getID(), edges[position + 1].getID()
+            lanes = ", ".join(sorted(lane.getID() for lane in reachable))
+            raise ValueError(
+                f"{net_file}: route {route!r} needs a lane change on edge {here!r}: none of "
+                f"the lanes it can be on there ({lanes}) connects to {there!r}, and the "
+                "controlled vehicles never change lanes"
+            )
+        reachable = onward
+    raise ValueError(f"{net_file}: route {route!r}: no lane chain follows it")  # unreachable
+
+
+@functools.lru_cache(maxsize=256)
+def _route_path_cached(resolved: str, mtime_ns: int, route: tuple[str, ...]) -> RoutePath:
+    net = _read_net_cached(resolved, mtime_ns)
+    if len(route) < 1:
+        raise ValueError(f"{resolved}: a route needs at least one edge")
+    edges = [_get_edge(net, resolved, edge_id) for edge_id in route]
+    chain = _lane_chain(resolved, edges, route)
+    lanes: list[LaneSpan] = []
+    passages: list[Passage] = []
+    s = 0.0
+    for lane, connection in chain:
+        lanes.append(
+            LaneSpan(
+                lane.getID(), lane.getIndex(), False, None, s, s + lane.getLength(), lane.getWidth()
+            )
+        )
+        s += lane.getLength()
+        if connection is None:
+            continue
+        junction = lane.getEdge().getToNode()
+        entry = s
+        internal = _via_chain(net, resolved, connection)
+        for via in internal:
+            lanes.append(
+                LaneSpan(
+                    via.getID(),
+                    via.getIndex(),
+                    True,
+                    junction.getID(),
+                    s,
+                    s + via.getLength(),
+                    via.getWidth(),
+                )
+            )
+            s += via.getLength()
+        passages.append(
+            Passage(
+                junction_id=junction.getID(),
+                junction_type=junction.getType(),
+                incoming_lane=lane.getID(),
+                entry_m=entry,
+                exit_m=s,
+                internal_lanes=tuple(via.getID() for via in internal),
+                tls_id=connection.getTLSID() or "",
+                link_index=int(connection.getTLLinkIndex()) if connection.getTLSID() else -1,
+            )
+        )
+    return RoutePath(
+        edges=route,
+        lanes=tuple(lanes),
+        passages=tuple(passages),
+        length_m=s,
+        depart_lane=chain[0][0].getIndex(),
+    )
+
+
+def route_path(net_file: Path | str, edges: Sequence[str]) -> RoutePath:
+    """Lanes, junction passages and path lengths of a route of any number of edges.
+
+    Consecutive edges must be connected in the network; the lane on each edge follows the
+    lane rule (module docstring). Results are cached per file (and its modification time).
+
+    Args:
+        net_file: Path to a ``.net.xml`` file built with internal links.
+        edges: the route's normal edge ids, in driving order.
+
+    Returns:
+        The route's path; lengths in [m] from position 0 of the first edge.
+
+    Raises:
+        ValueError: an edge does not exist or is internal, two consecutive edges are not
+            connected, or the route needs a lane change.
+    """
+    if isinstance(edges, str):
+        raise ValueError(f"{net_file}: a route is a list of edge ids, got the string {edges!r}")
+    path = Path(net_file).resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"SUMO network not found: {path}")
+    try:
+        return _route_path_cached(str(path), path.stat().st_mtime_ns, tuple(edges))
+    except ValueError as err:
+        # Name the file as the caller gave it (the cache works on resolved paths).
+        raise ValueError(str(err).replace(str(path), str(net_file))) from None
+
+
+def _show(value: float) -> str:
+    return f"{value:.1f} m"
+
+
+def find_merge(net_file: Path | str, ego_route: Sequence[str], human_route: Sequence[str]) -> Merge:
+    """The merge point of two routes: the start of the first lane they share.
+
+    Args:
+        net_file: Path to a ``.net.xml`` file.
+        ego_route: the AV's edges.
+        human_route: the HV's edges.
+
+    Returns:
+        The shared lane and the path length of its start along each route [m].
+
+    Raises:
+        ValueError: the routes share no lane, share their first lane (no merge ahead),
+            or part again after merging (the merge kind keeps both on one lane).
+    """
+    ego = route_path(net_file, ego_route)
+    human = route_path(net_file, human_route)
+    human_index = {span.lane_id: i for i, span in enumerate(human.lanes)}
+    for i, span in enumerate(ego.lanes):
+        j = human_index.get(span.lane_id)
+        if j is None:
+            continue
+        if i == 0 or j == 0:
+            whose = "AV's" if i == 0 else "HV's"
+            raise ValueError(
+                f"{net_file}: the routes share lane {span.lane_id!r} from the start of the "
+                f"{whose} route: one follows the other from the start, there is no merge "
+                "point ahead"
+            )
+        ego_rest = [s.lane_id for s in ego.lanes[i:]]
+        human_rest = [s.lane_id for s in human.lanes[j:]]
+        common = min(len(ego_rest), len(human_rest))
+        if ego_rest[:common] != human_rest[:common]:
+            k = next(k for k in range(common) if ego_rest[k] != human_rest[k])
+            raise ValueError(
+                f"{net_file}: the routes merge onto lane {span.lane_id!r} but part again "
+                f"after {ego_rest[k - 1]!r} (AV to {ego_rest[k]!r}, HV to {human_rest[k]!r}); "
+                "a merge keeps both on one lane to the end of the shorter route"
+            )
+        return Merge(span.lane_id, span.start_m, human.lanes[j].start_m)
+    raise ValueError(
+        f"{net_file}: the routes never share a lane (AV {tuple(ego_route)!r}, "
+        f"HV {tuple(human_route)!r}): there is no merge point"
+    )
+
+
+def _unit(a: Point, b: Point) -> Point:
+    d = math.dist(a, b)
+    return ((b[0] - a[0]) / d, (b[1] - a[1]) / d) if d > 0 else (0.0, 0.0)
+
+
+def _passage_hits(
+    net: sumolib.net.Net, a_spans: Sequence[LaneSpan], b_spans: Sequence[LaneSpan]
+) -> list[tuple[float, float, Point, Point, Point, LaneSpan, LaneSpan]]:
+    """Centerline meetings of two lists of internal lanes: ``(s_a, s_b, point, dir_a,
+    dir_b, span_a, span_b)``."""
+    hits = []
+    for span_a in a_spans:
+        segs_a = _lane_segments(net.getLane(span_a.lane_id), span_a.start_m)
+        for span_b in b_spans:
+            segs_b = _lane_segments(net.getLane(span_b.lane_id), span_b.start_m)
+            for a1, a2, sa, dsa in segs_a:
+                for b1, b2, sb, dsb in segs_b:
+                    hit = _segment_intersection(a1, a2, b1, b2)
+                    if hit is None:
+                        continue
+                    t, u = hit
+                    point = (a1[0] + t * (a2[0] - a1[0]), a1[1] + t * (a2[1] - a1[1]))
+                    hits.append(
+                        (
+                            sa + t * dsa,
+                            sb + u * dsb,
+                            point,
+                            _unit(a1, a2),
+                            _unit(b1, b2),
+                            span_a,
+                            span_b,
+                        )
+                    )
+    return sorted(hits, key=lambda h: h[0])
+
+
+def find_crossing(
+    net_file: Path | str, ego_route: Sequence[str], human_route: Sequence[str]
+) -> Crossing:
+    """The conflict zone where two routes cross: first crossing of their internal lanes.
+
+    Centerline meetings are found as by :func:`conflict_point`, per junction both routes
+    pass; the first one along the AV's route is the crossing. Its zone along each route is
+    the route's passage through that junction, covering the overlap interval (formula in
+    :class:`Crossing`).
+
+    Args:
+        net_file: Path to a ``.net.xml`` file.
+        ego_route: the AV's edges.
+        human_route: the HV's edges.
+
+    Returns:
+        The crossing with its zone along each route [m].
+
+    Raises:
+        ValueError: the routes never cross (e.g. parallel streets), share a lane (a merge,
+            or a second meeting the crossing kind does not handle), cross at more than one
+            junction, or cross flatter than :data:`MIN_CROSSING_ANGLE_DEG`.
+    """
+    ego = route_path(net_file, ego_route)
+    human = route_path(net_file, human_route)
+    human_lanes = {span.lane_id: span for span in human.lanes}
+    shared = [span for span in ego.lanes if span.lane_id in human_lanes]
+    if shared:
+        first = shared[0]
+        raise ValueError(
+            f"{net_file}: the routes share lane {first.lane_id!r} (from {_show(first.start_m)} "
+            f"on the AV's route, {_show(human_lanes[first.lane_id].start_m)} on the HV's): "
+            "that is a merge (decision kind 'driver_type'), not a crossing"
+        )
+    net = read_net(net_file)
+    human_passages = {p.junction_id: p for p in human.passages}
+    found: list[tuple[Passage, Passage, tuple[Any, ...]]] = []
+    for passage in ego.passages:
+        other = human_passages.get(passage.junction_id)
+        if other is None:
+            continue
+        a_spans = [s for s in ego.lanes if s.lane_id in passage.internal_lanes]
+        b_spans = [s for s in human.lanes if s.lane_id in other.internal_lanes]
+        hits = _passage_hits(net, a_spans, b_spans)
+        if hits:
+            found.append((passage, other, hits[0]))
+    if not found:
+        common = sorted(set(human_passages) & {p.junction_id for p in ego.passages})
+        where = (
+            f"they pass junction(s) {', '.join(common)} without their lanes crossing"
+            if common
+            else "they pass no common junction"
+        )
+        raise ValueError(
+            f"{net_file}: the routes never cross (AV {tuple(ego_route)!r}, HV "
+            f"{tuple(human_route)!r}): {where}; there is no crossing zone"
+        )
+    if len(found) > 1:
+        junctions = ", ".join(p.junction_id for p, _, _ in found)
+        raise ValueError(
+            f"{net_file}: the routes cross at {len(found)} junctions ({junctions}); the "
+            "crossing kind handles one crossing per pair of routes"
+        )
+    passage, other, (s_a, s_b, point, dir_a, dir_b, span_a, span_b) = found[0]
+    sin = abs(dir_a[0] * dir_b[1] - dir_a[1] * dir_b[0])
+    cos = abs(dir_a[0] * dir_b[0] + dir_a[1] * dir_b[1])
+    angle = math.degrees(math.atan2(sin, cos))
+    if angle < MIN_CROSSING_ANGLE_DEG:
+        raise ValueError(
+            f"{net_file}: the routes' lanes {span_a.lane_id!r} and {span_b.lane_id!r} meet at "
+            f"{angle:.1f} deg in junction {passage.junction_id!r} (below "
+            f"{MIN_CROSSING_ANGLE_DEG:g} deg): that is a merge, not a crossing"
+        )
+    h_a = (span_b.width_m / 2 + span_a.width_m / 2 * cos) / sin
+    h_b = (span_a.width_m / 2 + span_b.width_m / 2 * cos) / sin
+    return Crossing(
+        junction_id=passage.junction_id,
+        x_m=point[0],
+        y_m=point[1],
+        angle_deg=angle,
+        ego_lane=span_a.lane_id,
+        human_lane=span_b.lane_id,
+        ego_entry_m=min(passage.entry_m, s_a - h_a),
+        ego_exit_m=max(passage.exit_m, s_a + h_a),
+        human_entry_m=min(other.entry_m, s_b - h_b),
+        human_exit_m=max(other.exit_m, s_b + h_b),
+        ego_overlap_m=(s_a - h_a, s_a + h_a),
+        human_overlap_m=(s_b - h_b, s_b + h_b),
+    )
+
+
+def find_signal(net_file: Path | str, ego_route: Sequence[str]) -> Signal:
+    """The first traffic-light-controlled junction on a route and its stop line.
+
+    Args:
+        net_file: Path to a ``.net.xml`` file.
+        ego_route: the AV's edges.
+
+    Returns:
+        The light, its junction and the path length of the stop line (end of the incoming
+        lane) [m].
+
+    Raises:
+        ValueError: no connection on the route is controlled by a traffic light.
+    """
+    path = route_path(net_file, ego_route)
+    for passage in path.passages:
+        if passage.tls_id:
+            return Signal(
+                passage.tls_id,
+                passage.junction_id,
+                passage.entry_m,
+                passage.incoming_lane,
+                passage.link_index,
+            )
+    junctions = ", ".join(f"{p.junction_id} ({p.junction_type})" for p in path.passages)
+    raise ValueError(
+        f"{net_file}: route {tuple(ego_route)!r} passes no traffic light "
+        f"(junctions: {junctions or 'none'})"
+    )
 
 
 # --------------------------------------------------------------------------------------
