@@ -225,7 +225,8 @@ class TrafficLightDecision(_Settings):
     """Traffic light: red with probability ``p_red``, revealed to the AV at its ``s_br``.
 
     Attributes:
-        tls_id: id of the traffic light in the network.
+        tls_id: id of the traffic light in the network; must be the first light on the
+            AV's route, which it is set to when the file does not give it.
         p_red: probability that the light is red when the AV reaches ``s_br``.
         s_br_m: path length along the AV's route at which it sees the light [m].
         red_duration_s: a red light turns green this long after it was revealed [s].
@@ -661,7 +662,7 @@ def _check_initial(path: Path, settings: ScenarioFile) -> None:
 
 def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
     # Imported here: the network geometry needs sumolib, the schema above does not.
-    from .sumo.geometry import route_geometry
+    from .sumo.geometry import find_crossing, find_merge, find_signal, route_path
 
     network_file = (path.parent / settings.network).resolve()
     if not network_file.is_file():
@@ -678,16 +679,33 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
     margin = settings.planner.zone_margin_m if decision.kind == "crossing" else 0.0
 
     def conflict(route: Sequence[str], field: str) -> RouteConflict:
+        """The conflict along ``route`` (``field`` names it), found by the kind's finder."""
         try:
-            geometry = route_geometry(network_file, route)
+            length = route_path(network_file, route).length_m
         except ValueError as err:
             raise ScenarioError(path, field, str(err)) from None
-        if decision.kind == "driver_type":
-            return RouteConflict(geometry.junction_exit_m, 0.0, geometry.length_m)
-        if decision.kind == "crossing":
-            zone = geometry.junction_exit_m - geometry.junction_entry_m + 2.0 * margin
-            return RouteConflict(geometry.junction_entry_m - margin, zone, geometry.length_m)
-        return RouteConflict(geometry.junction_entry_m, 0.0, geometry.length_m)
+        if isinstance(decision, TrafficLightDecision):
+            try:
+                signal = find_signal(network_file, route)
+            except ValueError as err:
+                raise ScenarioError(path, field, str(err)) from None
+            return RouteConflict(signal.stop_line_m, 0.0, length)
+        if settings.human is None:
+            raise ScenarioError(path, "human", f"a '{decision.kind}' decision needs a [human]")
+        routes = (settings.ego.route, settings.human.route)
+        ego = field == "ego.route"
+        try:  # a pair that does not meet is the HV route's fault: the AV's comes first
+            route_path(network_file, settings.human.route)
+            if decision.kind == "driver_type":
+                merge = find_merge(network_file, *routes)
+                return RouteConflict(merge.ego_m if ego else merge.human_m, 0.0, length)
+            zone = find_crossing(network_file, *routes)
+        except ValueError as err:
+            raise ScenarioError(path, "human.route", str(err)) from None
+        entry, exit_ = (
+            (zone.ego_entry_m, zone.ego_exit_m) if ego else (zone.human_entry_m, zone.human_exit_m)
+        )
+        return RouteConflict(entry - margin, exit_ - entry + 2.0 * margin, length)
 
     ego_conflict = conflict(settings.ego.route, "ego.route")
     _check_departure(path, "ego", settings.ego.depart_pos_m, ego_conflict)
@@ -706,6 +724,17 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
                 f"and before the conflict point at {human_conflict.s_conflict_m:.1f} m",
             )
     elif isinstance(decision, TrafficLightDecision):
+        tls_id = find_signal(network_file, settings.ego.route).tls_id
+        if "tls_id" not in decision.model_fields_set:  # not given: the route's first light
+            decision = decision.model_copy(update={"tls_id": tls_id})
+            settings = settings.model_copy(update={"decision": decision})
+        elif decision.tls_id != tls_id:
+            raise ScenarioError(
+                path,
+                "decision.tls_id",
+                f"{decision.tls_id!r} is not the first traffic light on the AV's route "
+                f"(that is {tls_id!r})",
+            )
         if not settings.ego.depart_pos_m < decision.s_br_m < ego_conflict.s_conflict_m:
             raise ScenarioError(
                 path,
