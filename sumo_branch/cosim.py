@@ -26,6 +26,7 @@ from .models.cost import stage_cost
 from .models.vehicle import no_reverse
 from .planners.base import Observation, Plan, Planner, VehicleState, make_planner
 from .scenario import Scenario
+from .sumo.geometry import route_path
 from .sumo.routes import EGO_ID, HUMAN_ID, ControlledVehicle, write_route_file
 from .sumo.session import SumoRun, SumoSession
 
@@ -51,6 +52,9 @@ def output_prefix(scenario: Scenario, planner_name: str, seed: int) -> str:
 
 
 def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
+    def lane(route: Sequence[str]) -> int:
+        return route_path(scenario.network_file, route).depart_lane
+
     ego = scenario.settings.ego
     vehicles = [
         ControlledVehicle(
@@ -60,6 +64,7 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
             ego.depart_speed_mps,
             ego.length_m,
             "255,215,0",
+            lane(ego.route),
         )
     ]
     human = scenario.settings.human
@@ -72,6 +77,7 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
                 human.depart_speed_mps,
                 human.length_m,
                 "220,30,30",
+                lane(human.route),
             )
         )
     return vehicles

@@ -26,6 +26,8 @@ class ControlledVehicle:
         depart_speed_mps: initial speed [m/s].
         length_m: length [m].
         color: SUMO color string (``r,g,b``).
+        depart_lane: lane index on the first edge, the one the lane rule of
+            :func:`sumo_branch.sumo.geometry.route_path` chooses (it never changes lanes).
     """
 
     vehicle_id: str
@@ -34,6 +36,7 @@ class ControlledVehicle:
     depart_speed_mps: float
     length_m: float
     color: str
+    depart_lane: int = 0
 
 
 def write_route_file(path: Path, vehicles: list[ControlledVehicle]) -> Path:
@@ -59,7 +62,7 @@ def write_route_file(path: Path, vehicles: list[ControlledVehicle]) -> Path:
         lines.append(
             f'    <vehicle id="{vehicle.vehicle_id}" type="{CONTROLLED_TYPE}_{vehicle.vehicle_id}" '
             f'depart="0" departPos="{vehicle.depart_pos_m:.6f}" '
-            f'departSpeed="{vehicle.depart_speed_mps:.6f}" departLane="0">'
+            f'departSpeed="{vehicle.depart_speed_mps:.6f}" departLane="{vehicle.depart_lane:d}">'
         )
         lines.append(f"        <route edges={edges}/>")
         lines.append("    </vehicle>")

@@ -5,7 +5,9 @@ in-process (fast, one simulation per process); ``gui=True`` starts ``sumo-gui`` 
 TraCI with the same command line. Controlled vehicles get speed mode 32: every check
 SUMO would apply to a commanded speed is off (safe speed, acceleration and deceleration
 limits, right of way, red lights); bit 5 set means "disregard right of way within
-intersections" — our planner and human policies own safety. Their speed is then set
+intersections" — our planner and human policies own safety — and lane-change mode 0
+(no lane changes at all: each stays on the lane chain the route file's ``departLane``
+starts, see :func:`sumo_branch.sumo.geometry.route_path`). Their speed is then set
 each step to ``v + u dt`` with ``setSpeed``, which SUMO's ballistic update turns into
 exactly the model step of :mod:`sumo_branch.models.vehicle`.
 """
@@ -25,6 +27,10 @@ SPEED_MODE_ALL_CHECKS_OFF = 32
 """Speed mode for the AV and the HV: bits 0-4 off (no safe-speed, accel, decel,
 right-of-way or red-light checks), bit 5 on (inverted: disregard right of way inside
 junctions)."""
+
+LANE_CHANGE_MODE_NONE = 0
+"""Lane-change mode for the AV and the HV: no strategic, cooperative, speed-gain or
+keep-right changes, so each drives the lanes its path lengths were computed on."""
 
 _VAR_SPEED = 64  # traci.constants.VAR_SPEED
 _VAR_DISTANCE = 132  # traci.constants.VAR_DISTANCE
@@ -186,10 +192,10 @@ class SumoSession:
         return tuple(self.api.vehicle.getIDList())
 
     def take_control(self, vehicle_id: str) -> None:
-        """Switch off SUMO's checks for a vehicle and subscribe to its state."""
+        """Switch off SUMO's checks and lane changes for a vehicle; subscribe to its state."""
         vehicle = self.api.vehicle
         vehicle.setSpeedMode(vehicle_id, SPEED_MODE_ALL_CHECKS_OFF)
-        vehicle.setLaneChangeMode(vehicle_id, 0)
+        vehicle.setLaneChangeMode(vehicle_id, LANE_CHANGE_MODE_NONE)
         vehicle.subscribe(vehicle_id, [_VAR_SPEED, _VAR_DISTANCE])
         self._subscribed.add(vehicle_id)
 
