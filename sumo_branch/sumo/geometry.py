@@ -65,6 +65,10 @@ SHIPPED_ROUTES: dict[str, dict[str, tuple[str, ...]]] = {
     "merge": {"ego": ("av_in", "out"), "human": ("hv_in", "out")},
     "intersection": {"ego": ("av_in", "av_out"), "human": ("hv_in", "hv_out")},
     "traffic_light": {"ego": ("approach", "exit")},
+    # Through junctions B1 and C1 to the crossing at D1; the HV crosses northwards at D1.
+    "grid": {"ego": ("A1B1", "B1C1", "C1D1", "D1E1"), "human": ("D0D1", "D1D2")},
+    # Hauptstrasse eastwards through junction 3 to the 60-degree crossing at junction 4.
+    "osm": {"ego": ("100#0", "100#1", "100#2"), "human": ("300#0", "300#1")},
 }
 
 #: Default tolerance on lengths when comparing two network summaries [m].
@@ -931,8 +935,10 @@ def network_summary(
         included, lengths of lane 0 [m]), ``"junctions"`` (id -> ``{"type"}``),
         ``"traffic_lights"`` (id -> ``{"links", "programs"}``, programs as phase lists with
         ``duration_s`` [s] and ``state``), ``"routes"`` (role ->
-        :class:`RouteGeometry` as a dict) and ``"conflicts"`` (``"roleA/roleB"`` ->
-        :class:`ConflictPoint` as a dict, or None).
+        :class:`RouteGeometry` as a dict for two-edge routes, else the lanes and passages
+        of :func:`route_path`) and ``"conflicts"`` (``"roleA/roleB"`` ->
+        :class:`ConflictPoint` as a dict, or None, for two two-edge routes; else
+        ``{"merge": ..., "crossing": ...}``, each the finder's result as a dict or None).
     """
     net = read_net(net_file)
     if routes is None:
@@ -959,20 +965,53 @@ def network_summary(
     }
     route_summary: dict[str, Any] = {}
     for role in sorted(routes):
+        if len(routes[role]) != 2:  # any length: lanes and passages of the lane rule
+            route_summary[role] = _path_summary(route_path(net_file, routes[role]))
+            continue
         geometry = asdict(route_geometry(net_file, routes[role]))
         geometry["edges"] = list(geometry["edges"])
         geometry["internal_lanes"] = list(route_internal_lanes(net_file, routes[role]))
         route_summary[role] = geometry
     conflicts: dict[str, Any] = {}
     for role_a, role_b in itertools.combinations(sorted(routes), 2):
-        point = conflict_point(net_file, routes[role_a], routes[role_b])
-        conflicts[f"{role_a}/{role_b}"] = None if point is None else asdict(point)
+        route_a, route_b = routes[role_a], routes[role_b]
+        if len(route_a) == 2 and len(route_b) == 2:
+            point = conflict_point(net_file, route_a, route_b)
+            conflicts[f"{role_a}/{role_b}"] = None if point is None else asdict(point)
+            continue
+        found: dict[str, Any] = {}
+        for kind, finder in (("merge", find_merge), ("crossing", find_crossing)):
+            try:
+                found[kind] = asdict(finder(net_file, route_a, route_b))
+            except ValueError:  # the reason names the file: not comparable across builds
+                found[kind] = None
+        conflicts[f"{role_a}/{role_b}"] = found
     return {
         "edges": edges,
         "junctions": junctions,
         "traffic_lights": tls,
         "routes": route_summary,
         "conflicts": conflicts,
+    }
+
+
+def _path_summary(path: RoutePath) -> dict[str, Any]:
+    """A :class:`RoutePath` as plain lists and dicts."""
+    return {
+        "edges": list(path.edges),
+        "length_m": path.length_m,
+        "depart_lane": path.depart_lane,
+        "lanes": [[span.lane_id, span.start_m, span.end_m] for span in path.lanes],
+        "passages": [
+            {
+                "junction_id": p.junction_id,
+                "junction_type": p.junction_type,
+                "entry_m": p.entry_m,
+                "exit_m": p.exit_m,
+                "tls_id": p.tls_id,
+            }
+            for p in path.passages
+        ],
     }
 
 

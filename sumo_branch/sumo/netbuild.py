@@ -1,8 +1,12 @@
-"""Rebuild (or check) the shipped SUMO networks from their plain-XML sources.
+"""Rebuild (or check) the shipped SUMO networks from their committed sources.
 
-Each network lives in ``networks/<name>/``: ``<name>.nod.xml``, ``<name>.edg.xml``,
-``<name>.con.xml`` (and ``<name>.tll.xml`` for ``traffic_light``), a netconvert
-configuration ``<name>.netccfg`` and the committed build ``<name>.net.xml``.
+Each network lives in ``networks/<name>/`` with its committed build ``<name>.net.xml`` and
+one configuration it is built from:
+
+- ``<name>.netccfg``: netconvert, from plain XML (``merge``, ``intersection``,
+  ``traffic_light``: ``<name>.nod.xml``, ``.edg.xml``, ``.con.xml``, ``.tll.xml``) or from
+  an OpenStreetMap file (``osm``: ``osm.osm.xml``, written by hand);
+- ``<name>.netgcfg``: netgenerate (``grid``: a generated grid, no other source).
 
 Usage::
 
@@ -42,13 +46,16 @@ __all__ = [
 NETWORKS_DIR: Path = Path(__file__).resolve().parents[2] / "networks"
 
 #: Names of the shipped networks.
-NETWORK_NAMES: tuple[str, ...] = ("merge", "intersection", "traffic_light")
+NETWORK_NAMES: tuple[str, ...] = ("merge", "intersection", "traffic_light", "grid", "osm")
+
+#: Configuration suffix -> the SUMO tool that reads it.
+_TOOLS: dict[str, str] = {".netccfg": "netconvert", ".netgcfg": "netgenerate"}
 
 #: netconvert's header comment carries a wall-clock time stamp; it is removed so that
 #: rebuilding an unchanged network gives a byte-identical file.
 _TIMESTAMP_RE = re.compile(r"^(<!-- generated) on \S+ (by )", re.MULTILINE)
 
-#: Upper bound on one netconvert run [s].
+#: Upper bound on one netconvert / netgenerate run [s].
 _NETCONVERT_TIMEOUT_S = 60.0
 
 
@@ -98,7 +105,9 @@ def _netconvert_env() -> dict[str, str]:
 
 
 def build_network(name: str, out_dir: Path | None = None) -> Path:
-    """Builds ``networks/<name>/<name>.net.xml`` with netconvert from its configuration.
+    """Builds ``networks/<name>/<name>.net.xml`` from its configuration.
+
+    ``<name>.netccfg`` is run by netconvert, ``<name>.netgcfg`` by netgenerate.
 
     Args:
         name: Network name, one of :data:`NETWORK_NAMES`.
@@ -109,21 +118,27 @@ def build_network(name: str, out_dir: Path | None = None) -> Path:
 
     Raises:
         ValueError: If ``name`` is not a shipped network.
-        NetworkBuildError: If netconvert is missing, fails or writes no file.
+        NetworkBuildError: If the tool is missing, fails or writes no file.
     """
     if name not in NETWORK_NAMES:
         raise ValueError(f"unknown network {name!r}; expected one of {', '.join(NETWORK_NAMES)}")
     source_dir = NETWORKS_DIR / name
-    config = source_dir / f"{name}.netccfg"
-    if not config.is_file():
-        raise NetworkBuildError(f"netconvert configuration not found: {config}")
+    configs = [source_dir / f"{name}{suffix}" for suffix in _TOOLS]
+    found = [config for config in configs if config.is_file()]
+    if len(found) != 1:
+        shown = " or ".join(str(c) for c in configs)
+        what = "not found" if not found else "ambiguous (both exist)"
+        raise NetworkBuildError(f"network configuration {what}: {shown}")
+    config = found[0]
+    tool = _TOOLS[config.suffix]
     if out_dir is None:
         output = network_path(name)
     else:
         out_dir = Path(out_dir).resolve()
         out_dir.mkdir(parents=True, exist_ok=True)
         output = out_dir / f"{name}.net.xml"
-    command = [str(find_netconvert()), "-c", config.name]
+    binary = find_netconvert() if tool == "netconvert" else _find_tool(tool)
+    command = [str(binary), "-c", config.name]
     if out_dir is not None:
         # In place, the configuration's relative output path is used so that no absolute
         # path ends up in the header of the committed file.
@@ -139,17 +154,24 @@ def build_network(name: str, out_dir: Path | None = None) -> Path:
             check=False,
         )
     except (OSError, subprocess.TimeoutExpired) as exc:
-        raise NetworkBuildError(f"netconvert for {name!r} could not run: {exc}") from exc
+        raise NetworkBuildError(f"{tool} for {name!r} could not run: {exc}") from exc
     if result.returncode != 0 or not output.is_file():
         details = result.stderr.strip() or result.stdout.strip() or "(no output)"
         raise NetworkBuildError(
-            f"netconvert failed for {name!r} (exit code {result.returncode}):\n{details}"
+            f"{tool} failed for {name!r} (exit code {result.returncode}):\n{details}"
         )
     text = output.read_text(encoding="utf-8")
     stripped = _TIMESTAMP_RE.sub(r"\1 \2", text, count=1)
     if stripped != text:
         output.write_text(stripped, encoding="utf-8")
     return output
+
+
+def _find_tool(name: str) -> Path:
+    try:
+        return find_binary(name)
+    except SumoNotFoundError as exc:
+        raise NetworkBuildError(str(exc)) from exc
 
 
 def check_network(name: str, tmp_dir: Path) -> list[str]:
@@ -186,7 +208,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(
         prog="python -m sumo_branch.sumo.netbuild",
-        description="Rebuild the shipped SUMO networks with netconvert, or check that the "
+        description="Rebuild the shipped SUMO networks with netconvert / netgenerate, or "
+        "check that the "
         "committed ones match their sources.",
     )
     parser.add_argument(
