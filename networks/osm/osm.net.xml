@@ -89,7 +89,7 @@
         <lane id=":4_0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="10.70" length="15.69" shape="454.32,214.35 451.82,211.14 448.80,208.87 445.26,207.55 441.21,207.17"/>
     </edge>
     <edge id=":4_1" function="internal">
-        <lane id=":4_1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="19.10" shape="454.32,214.35 444.39,198.04"/>
+        <lane id=":4_1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="19.10" shape="454.32,214.35 444.39,198.04"/>
     </edge>
     <edge id=":4_2" function="internal">
         <lane id=":4_2_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="7.40" length="16.81" shape="454.32,214.35 452.29,209.73 452.59,206.39 455.24,204.33 460.23,203.55"/>
@@ -101,16 +101,16 @@
         <lane id=":4_4_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="19.10" shape="460.30,206.75 441.21,207.17"/>
     </edge>
     <edge id=":4_5" function="internal">
-        <lane id=":4_5_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.11" length="5.24" shape="460.30,206.75 455.99,206.06 455.19,205.72"/>
+        <lane id=":4_5_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.64" length="5.24" shape="460.30,206.75 455.99,206.06 455.19,205.72"/>
     </edge>
     <edge id=":4_12" function="internal">
-        <lane id=":4_12_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.11" length="13.47" shape="455.19,205.72 451.40,204.11 447.29,201.30 444.39,198.04"/>
+        <lane id=":4_12_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.64" length="13.47" shape="455.19,205.72 451.40,204.11 447.29,201.30 444.39,198.04"/>
     </edge>
     <edge id=":4_6" function="internal">
         <lane id=":4_6_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="10.70" length="15.69" shape="447.12,196.37 449.62,199.58 452.64,201.85 456.18,203.17 460.23,203.55"/>
     </edge>
     <edge id=":4_7" function="internal">
-        <lane id=":4_7_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="19.10" shape="447.12,196.37 457.05,212.69"/>
+        <lane id=":4_7_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="19.10" shape="447.12,196.37 457.05,212.69"/>
     </edge>
     <edge id=":4_8" function="internal">
         <lane id=":4_8_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="7.40" length="16.81" shape="447.12,196.37 449.15,200.99 448.85,204.33 446.20,206.39 441.21,207.17"/>
@@ -122,10 +122,10 @@
         <lane id=":4_10_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="19.10" shape="441.14,203.97 460.23,203.55"/>
     </edge>
     <edge id=":4_11" function="internal">
-        <lane id=":4_11_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.11" length="5.24" shape="441.14,203.97 445.45,204.66 446.25,205.00"/>
+        <lane id=":4_11_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.64" length="5.24" shape="441.14,203.97 445.45,204.66 446.25,205.00"/>
     </edge>
     <edge id=":4_13" function="internal">
-        <lane id=":4_13_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.11" length="13.47" shape="446.25,205.00 450.04,206.61 454.15,209.42 457.05,212.69"/>
+        <lane id=":4_13_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="11.64" length="13.47" shape="446.25,205.00 450.04,206.61 454.15,209.42 457.05,212.69"/>
     </edge>
     <edge id=":5_0" function="internal">
         <lane id=":5_0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="6.51" length="9.03" shape="699.68,207.05 699.28,204.61 698.19,202.89 696.41,201.87 693.96,201.58"/>
@@ -195,10 +195,10 @@
         <lane id="-200#1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="192.60" shape="353.39,407.44 349.12,214.88"/>
     </edge>
     <edge id="-300#0" from="4" to="8" name="Schraegweg" priority="3" type="highway.residential">
-        <lane id="-300#0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="221.39" shape="444.39,198.04 329.27,8.93"/>
+        <lane id="-300#0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="221.39" shape="444.39,198.04 329.27,8.93"/>
     </edge>
     <edge id="-300#1" from="9" to="4" name="Schraegweg" priority="3" type="highway.residential">
-        <lane id="-300#1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="221.38" shape="569.43,403.45 454.32,214.35"/>
+        <lane id="-300#1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="221.38" shape="569.43,403.45 454.32,214.35"/>
     </edge>
     <edge id="-400#0" from="5" to="10" name="Ampelstrasse" priority="10" type="highway.tertiary">
         <lane id="-400#0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="192.67" shape="699.36,192.66 695.11,0.04"/>
@@ -225,10 +225,10 @@
         <lane id="200#1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="192.60" shape="352.32,214.81 356.59,407.36"/>
     </edge>
     <edge id="300#0" from="8" to="4" name="Schraegweg" priority="3" type="highway.residential">
-        <lane id="300#0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="221.39" shape="332.01,7.27 447.12,196.37"/>
+        <lane id="300#0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="221.39" shape="332.01,7.27 447.12,196.37"/>
     </edge>
     <edge id="300#1" from="4" to="9" name="Schraegweg" priority="3" type="highway.residential">
-        <lane id="300#1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="8.33" length="221.38" shape="457.05,212.69 572.17,401.79"/>
+        <lane id="300#1_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="221.38" shape="457.05,212.69 572.17,401.79"/>
     </edge>
     <edge id="400#0" from="10" to="5" name="Ampelstrasse" priority="10" type="highway.tertiary">
         <lane id="400#0_0" index="0" disallow="tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone" speed="13.89" length="192.67" shape="698.31,-0.04 702.56,192.59"/>

@@ -46,7 +46,7 @@
     <nd ref="9"/>
     <tag k="highway" v="residential"/>
     <tag k="name" v="Schraegweg"/>
-    <tag k="maxspeed" v="30"/>
+    <tag k="maxspeed" v="50"/>
   </way>
   <way id="400" version="1" visible="true">
     <nd ref="10"/>
