@@ -14,7 +14,9 @@ from sumo_branch.scenario import SCENARIOS_DIR, ScenarioError, load_scenario, sh
 NETWORKS = SCENARIOS_DIR.parent / "networks"
 
 
-@pytest.mark.parametrize("name", ["merge", "intersection", "traffic_light"])
+@pytest.mark.parametrize(
+    "name", ["merge", "intersection", "traffic_light", "grid_crossing", "osm_crossing"]
+)
 def test_shipped_scenarios_load(name: str) -> None:
     scenario = load_scenario(name)
     assert scenario.name == name
@@ -174,7 +176,10 @@ def test_console_script_exit_status(tmp_path: Path) -> None:
 
 
 # -- random initial states ([initial]) -------------------------------------------------
-@pytest.mark.parametrize("name", ["merge", "merge_standstill", "intersection", "traffic_light"])
+@pytest.mark.parametrize(
+    "name",
+    ["merge", "merge_standstill", "intersection", "traffic_light", "grid_crossing", "osm_crossing"],
+)
 def test_shipped_scenarios_draw_valid_distinct_initial_states(name: str) -> None:
     scenario = load_scenario(name)
     ranges = scenario.settings.initial
