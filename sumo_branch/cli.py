@@ -9,7 +9,7 @@
                               [--json] [--plot FILE]
     sumo-branch scenarios            # list shipped scenarios and planners
     sumo-branch check SCENARIO...    # validate scenario files
-    sumo-branch networks [--check] [NAME...]   # rebuild networks/ with netconvert
+    sumo-branch networks [--check] [NAME...]   # rebuild networks/ (netconvert, netgenerate)
 
 Every error ends as one line on stderr and a non-zero exit status.
 """
@@ -87,7 +87,9 @@ def _parser() -> argparse.ArgumentParser:
     study_cli.add_commands(commands)
     bench_cli.add_commands(commands)
 
-    networks = commands.add_parser("networks", help="rebuild networks/ with netconvert")
+    networks = commands.add_parser(
+        "networks", help="rebuild networks/ with netconvert / netgenerate"
+    )
     networks.add_argument("--check", action="store_true", help="compare, do not write")
     networks.add_argument("names", nargs="*", help="networks (default: all)")
     return parser
