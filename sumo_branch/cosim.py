@@ -15,7 +15,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -24,6 +24,7 @@ from .agents import HumanAgent, TrafficLightAgent
 from .metrics import crossed_on_red, first_time_reaching, merge_gap_m, percentiles_ms, zone_gap_m
 from .models.cost import stage_cost
 from .models.vehicle import no_reverse
+from .plan_record import plans_header, write_plans
 from .planners.base import Observation, Plan, Planner, VehicleState, make_planner
 from .scenario import Scenario
 from .sumo.geometry import route_path
@@ -109,6 +110,7 @@ def run_episode(
     sumo_args: Sequence[str] = (),
     stop_at_s: float | None = None,
     on_plan: Callable[[Observation, Plan], None] | None = None,
+    viewer: Viewer | None = None,
 ) -> EpisodeResult:
     """Run one closed-loop episode.
 
@@ -122,6 +124,10 @@ def run_episode(
         sumo_args: extra SUMO options, passed through.
         stop_at_s: end the episode early at this time [s] (e.g. to plan once at ``T``).
         on_plan: called with every observation and its plan.
+        viewer: shows the episode (e.g. :class:`sumo_branch.sumo.viewer.GuiViewer` with
+            ``gui=True``): its SUMO options go on the command line, it is attached to the
+            session once it runs, shown every cycle's plan (before ``on_plan``) and told
+            when the episode ends.
 
     Returns:
         The summary, the step records and the plans.
@@ -146,20 +152,66 @@ def run_episode(
             output_dir=out_dir,
             output_prefix=prefix,
             gui=gui,
-            extra_args=(*settings.sumo.options, *sumo_args),
+            extra_args=(
+                *settings.sumo.options,
+                *(viewer.sumo_args(sumo_args) if viewer is not None else ()),
+                *sumo_args,
+            ),
         )
-        loop = _Loop(scenario, planner, u_decision, on_plan)
+        loop = _Loop(scenario, planner, u_decision, _shown(viewer, on_plan))
         with SumoSession(run) as sim:
+            if viewer is not None:
+                viewer.attach(sim)
             loop.run(sim, settings.duration_s if stop_at_s is None else stop_at_s)
+            if viewer is not None:
+                viewer.finish()
     summary = loop.summary(seed)
     records = pd.DataFrame.from_records(loop.records)
     outputs: dict[str, str] = {}
     if out_dir is not None:
         outputs = _write_outputs(out_dir, prefix, records, run)
+        plans_file = out_dir / f"{prefix}plans.jsonl"
+        write_plans(plans_file, plans_header(scenario, planner.name, seed), loop.plans)
+        outputs["plans"] = str(plans_file)
     summary["outputs"] = outputs
     if out_dir is not None:
         (out_dir / f"{prefix}summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return EpisodeResult(summary=summary, records=records, plans=loop.plans)
+
+
+class Viewer(Protocol):
+    """What shows an episode while it runs (see ``run_episode(viewer=...)``)."""
+
+    def sumo_args(self, passthrough: Sequence[str]) -> tuple[str, ...]:
+        """The viewer's SUMO options, given the passed-through ones."""
+        ...
+
+    def attach(self, sim: SumoSession) -> None:
+        """SUMO runs."""
+        ...
+
+    def show(self, observation: Observation, plan: Plan) -> None:
+        """A planning cycle's plan."""
+        ...
+
+    def finish(self) -> None:
+        """The episode is over (SUMO still runs)."""
+        ...
+
+
+def _shown(
+    viewer: Viewer | None, on_plan: Callable[[Observation, Plan], None] | None
+) -> Callable[[Observation, Plan], None] | None:
+    """``on_plan`` that shows the plan to the viewer first."""
+    if viewer is None:
+        return on_plan
+
+    def show_then_call(observation: Observation, plan: Plan) -> None:
+        viewer.show(observation, plan)
+        if on_plan is not None:
+            on_plan(observation, plan)
+
+    return show_then_call
 
 
 def _write_outputs(

@@ -50,11 +50,14 @@ __all__ = [
     "find_crossing",
     "find_merge",
     "find_signal",
+    "network_shapes",
     "network_summary",
     "read_net",
     "route_geometry",
     "route_internal_lanes",
     "route_path",
+    "route_polyline",
+    "route_xy",
     "summary_differences",
 ]
 
@@ -701,6 +704,107 @@ def route_path(net_file: Path | str, edges: Sequence[str]) -> RoutePath:
     except ValueError as err:
         # Name the file as the caller gave it (the cache works on resolved paths).
         raise ValueError(str(err).replace(str(path), str(net_file))) from None
+
+
+# --------------------------------------------------------------------------------------
+# Path length -> network coordinates (drawing)
+
+
+@functools.lru_cache(maxsize=256)
+def _route_polyline_cached(
+    resolved: str, mtime_ns: int, route: tuple[str, ...]
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    net = _read_net_cached(resolved, mtime_ns)
+    path = _route_path_cached(resolved, mtime_ns, route)
+    s_out: list[float] = []
+    x_out: list[float] = []
+    y_out: list[float] = []
+    for span in path.lanes:
+        for a, b, s0, ds in _lane_segments(net.getLane(span.lane_id), span.start_m):
+            for point, s in ((a, s0), (b, s0 + ds)):
+                if s_out and s <= s_out[-1]:
+                    continue  # a lane's first point is the previous lane's last one
+                s_out.append(s)
+                x_out.append(point[0])
+                y_out.append(point[1])
+    return tuple(s_out), tuple(x_out), tuple(y_out)
+
+
+def route_polyline(
+    net_file: Path | str, edges: Sequence[str]
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """The centreline of the lanes a route drives, with the path length at each vertex.
+
+    The lanes are those of :func:`route_path` (normal and internal); along each lane the
+    shape distance is scaled to the lane's ``length``, as SUMO's odometer measures it.
+
+    Args:
+        net_file: Path to a ``.net.xml`` file built with internal links.
+        edges: the route's normal edge ids, in driving order.
+
+    Returns:
+        ``(s, x, y)``: increasing path lengths [m] from position 0 of the first edge and
+        the network coordinates [m] of the vertices.
+    """
+    route_path(net_file, edges)  # checks the route, names the file in errors
+    path = Path(net_file).resolve()
+    return _route_polyline_cached(str(path), path.stat().st_mtime_ns, tuple(edges))
+
+
+def route_xy(
+    net_file: Path | str,
+    edges: Sequence[str],
+    s_m: Sequence[float] | Any,
+    offset_m: float = 0.0,
+) -> Any:
+    """Network coordinates of path lengths along a route (for drawing).
+
+    Positions between vertices are interpolated on the lane centrelines; path lengths
+    before the route's start or past its end are clipped to them.
+
+    Args:
+        net_file: Path to a ``.net.xml`` file built with internal links.
+        edges: the route's normal edge ids, in driving order.
+        s_m: path lengths along the route [m] (from position 0 of its first edge).
+        offset_m: lateral offset to the left of the driving direction [m] (to draw
+            several paths along one lane side by side).
+
+    Returns:
+        A ``numpy`` array of shape ``(n, 2)``: ``x``, ``y`` [m].
+    """
+    import numpy as np
+
+    s_v, x_v, y_v = (np.asarray(a, dtype=float) for a in route_polyline(net_file, edges))
+    s = np.clip(np.atleast_1d(np.asarray(s_m, dtype=float)), s_v[0], s_v[-1])
+    xy = np.column_stack([np.interp(s, s_v, x_v), np.interp(s, s_v, y_v)])
+    if offset_m:
+        # Direction of the segment each point lies on (the next one at a vertex).
+        segment = np.clip(np.searchsorted(s_v, s, side="right") - 1, 0, len(s_v) - 2)
+        dx = x_v[segment + 1] - x_v[segment]
+        dy = y_v[segment + 1] - y_v[segment]
+        norm = np.hypot(dx, dy)
+        norm[norm == 0.0] = 1.0
+        xy += offset_m * np.column_stack([-dy / norm, dx / norm])
+    return xy
+
+
+def network_shapes(net_file: Path | str) -> list[tuple[tuple[Point, ...], float, bool]]:
+    """Every lane's shape, for drawing a network from above.
+
+    Args:
+        net_file: Path to a ``.net.xml`` file.
+
+    Returns:
+        ``(shape, width [m], internal)`` per lane; shapes in network coordinates [m].
+    """
+    net = read_net(net_file)
+    shapes = []
+    for edge in net.getEdges(withInternal=True):
+        internal = edge.getFunction() == "internal"
+        for lane in edge.getLanes():
+            shape = tuple((float(x), float(y)) for x, y in lane.getShape())
+            shapes.append((shape, float(lane.getWidth()), internal))
+    return shapes
 
 
 def _show(value: float) -> str:

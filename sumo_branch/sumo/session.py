@@ -15,6 +15,7 @@ exactly the model step of :mod:`sumo_branch.models.vehicle`.
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,7 +118,11 @@ def sumo_command(run: SumoRun) -> list[str]:
             str(run.output_dir / "statistics.xml"),
         ]
     if run.gui:
-        command += ["--start", "true", "--quit-on-end", "true"]
+        # Start at once and quit at the end, unless the passed-through options say
+        # otherwise (SUMO refuses an option given twice).
+        for option in ("--start", "--quit-on-end"):
+            if option not in run.extra_args:
+                command += [option, "true"]
     return command + list(run.extra_args)
 
 
@@ -131,6 +136,8 @@ class SumoSession:
         self.run = run
         self._api: ModuleType | None = None
         self._subscribed: set[str] = set()
+        self._step_delay_s = 0.0
+        self._last_step_wall: float | None = None
 
     # -- life cycle -------------------------------------------------------------------
     def __enter__(self) -> SumoSession:
@@ -174,8 +181,27 @@ class SumoSession:
         return self._api
 
     # -- time -------------------------------------------------------------------------
+    def set_step_delay(self, delay_ms: float) -> None:
+        """Pace the simulation: each step takes at least ``delay_ms`` of wall time.
+
+        sumo-gui's own ``--delay`` does not act on steps a TraCI client asks for, so the
+        pace is kept here: :meth:`step` sleeps until ``delay_ms`` have passed since the
+        previous step (the loop's own work counts towards it).
+
+        Args:
+            delay_ms: wall time per simulation step [ms]; 0 runs as fast as possible.
+        """
+        self._step_delay_s = max(0.0, delay_ms) / 1e3
+
     def step(self) -> None:
-        """Advance one step."""
+        """Advance one step (no sooner than the step delay allows)."""
+        if self._step_delay_s > 0.0:
+            now = time.perf_counter()
+            if self._last_step_wall is not None:
+                wait = self._last_step_wall + self._step_delay_s - now
+                if wait > 0.0:
+                    time.sleep(wait)
+            self._last_step_wall = time.perf_counter()
         try:
             self.api.simulationStep()
         except Exception as err:
