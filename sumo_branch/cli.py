@@ -2,11 +2,13 @@
 
 ::
 
-    sumo-branch run SCENARIO [--planner NAME] [--seed N] [--random-initial] [--gui]
+    sumo-branch run SCENARIO [--planner NAME] [--seed N] [--random-initial]
+                             [--gui [--gui-delay MS] [--gui-keep-open]]
                              [--out DIR] [--json] [--no-interaction]
                              [--fixed-probabilities] [-- SUMO_ARGS...]
     sumo-branch plan SCENARIO [--planner NAME] [--at T] [--seed N] [--random-initial]
                               [--json] [--plot FILE]
+    sumo-branch animate RUN_DIR --out FILE.gif|mp4 [--episode ID] [--fps N] [--size WxH]
     sumo-branch scenarios            # list shipped scenarios and planners
     sumo-branch check SCENARIO...    # validate scenario files
     sumo-branch networks [--check] [NAME...]   # rebuild networks/ (netconvert, netgenerate)
@@ -62,7 +64,23 @@ def _parser() -> argparse.ArgumentParser:
         "--random-initial also the initial state",
     )
     _random_initial_option(run)
-    run.add_argument("--gui", action="store_true", help="run sumo-gui (TraCI) instead of libsumo")
+    run.add_argument(
+        "--gui",
+        action="store_true",
+        help="run sumo-gui (TraCI) instead of libsumo and draw each cycle's plan in it",
+    )
+    run.add_argument(
+        "--gui-delay",
+        type=cli_args.non_negative_float,
+        metavar="MS",
+        help="with --gui: wall time per simulation step [ms] (default: the step length, "
+        "i.e. real time; 0: as fast as possible)",
+    )
+    run.add_argument(
+        "--gui-keep-open",
+        action="store_true",
+        help="with --gui: leave sumo-gui open at the end (the run ends when it is closed)",
+    )
     run.add_argument(
         "--out",
         type=cli_args.output_dir,
@@ -210,11 +228,28 @@ def _cmd_run(args: argparse.Namespace, sumo_args: list[str]) -> int:
     from .cosim import run_episode
     from .planners import make_planner
 
+    if not args.gui and (args.gui_delay is not None or args.gui_keep_open):
+        print("sumo-branch: --gui-delay and --gui-keep-open need --gui", file=sys.stderr)
+        return EXIT_USAGE
     scenario, initial = _scenario(args)
     planner = make_planner(scenario.settings.planner.name, scenario)
+    viewer = None
+    if args.gui:
+        from .plan_record import plans_header
+        from .sumo.drawing import Scene
+        from .sumo.viewer import GuiViewer
+
+        scene = Scene.from_header(plans_header(scenario, planner.name, 0))
+        viewer = GuiViewer(scene, delay_ms=args.gui_delay, keep_open=args.gui_keep_open)
     with _stdout_to_stderr(args.json):
         result = run_episode(
-            scenario, planner, seed=args.seed, out_dir=args.out, gui=args.gui, sumo_args=sumo_args
+            scenario,
+            planner,
+            seed=args.seed,
+            out_dir=args.out,
+            gui=args.gui,
+            sumo_args=sumo_args,
+            viewer=viewer,
         )
     summary = {**result.summary, "initial": initial} if args.random_initial else result.summary
     if args.json:
