@@ -106,9 +106,10 @@ def _parser() -> argparse.ArgumentParser:
     check = commands.add_parser("check", help="validate scenario files")
     check.add_argument("scenarios", nargs="+", help="names or paths")
 
-    from . import bench_cli, study_cli
+    from . import animate_cli, bench_cli, study_cli
 
     study_cli.add_commands(commands)
+    animate_cli.add_commands(commands)
     bench_cli.add_commands(commands)
 
     networks = commands.add_parser(
@@ -346,10 +347,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args, sumo_args)
         if args.command == "plan":
             return _cmd_plan(args)
-        from . import bench_cli, study_cli
+        from . import animate_cli, bench_cli, study_cli
 
         if args.command in study_cli.COMMANDS:
             return study_cli.run(args)
+        if args.command in animate_cli.COMMANDS:
+            return animate_cli.run(args)
         if args.command in bench_cli.COMMANDS:
             return bench_cli.run(args)
         if args.command == "scenarios":

@@ -187,13 +187,16 @@ def _dots(
     return [Mark(f"{key}.dot{i}", float(x), float(y), rgb, 0.9) for i, (x, y) in enumerate(xy)]
 
 
-def tree_drawing(scene: Scene, t_s: float, plan: Plan) -> TreeDrawing:
+def tree_drawing(
+    scene: Scene, t_s: float, plan: Plan, spacing_m: float = BRANCH_SPACING_M
+) -> TreeDrawing:
     """The shapes of one plan (see the module docstring).
 
     Args:
         scene: the roads.
         t_s: the cycle's time [s].
         plan: the cycle's plan; plans without branches draw only the time label.
+        spacing_m: sideways spacing of the branches [m].
 
     Returns:
         The lines and marks, in network coordinates.
@@ -202,7 +205,7 @@ def tree_drawing(scene: Scene, t_s: float, plan: Plan) -> TreeDrawing:
     for j, branch in enumerate(plan.branches):
         rgb = branch_rgb(branch.policy, j)
         width = line_width(branch.probability, *WIDTH_RANGE_M)
-        offset = (j + 0.5) * BRANCH_SPACING_M
+        offset = (j + 0.5) * spacing_m
         av_xy = scene.ego_xy(branch.av.xi_m, offset)
         drawing.lines.append(
             Line(f"av.{j}", av_xy, rgb, width, "av", branch.policy, branch.probability)
