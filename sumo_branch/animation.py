@@ -123,7 +123,9 @@ class _Frames:
         xi_all = np.concatenate([np.atleast_1d(v) for v in values if np.size(v)])
         executed = np.concatenate([self.ego_xi, values[1]])
         lo = float(np.min(xi_all))
-        hi = min(float(np.max(xi_all)), float(np.max(executed)) + 40.0)
+        first = [b.av.xi_m for b in ends[0]] + [b.hv.xi_m for b in ends[0] if b.hv is not None]
+        reach = max([float(np.max(executed)), *(float(np.max(x)) for x in first)])
+        hi = min(float(np.max(xi_all)), reach + 40.0)  # not the far ends of late plans
         pad = 0.05 * (hi - lo + 1.0)
         self.ax_st.set_xlim(0.0, t_max)
         self.ax_st.set_ylim(lo - pad, hi + pad)

@@ -35,8 +35,8 @@ WIDTH_RANGE_M = (0.2, 0.7)
 
 #: Labels beside the road: distance of the first row from the lane's centre and between
 #: rows [m].
-LABEL_OFFSET_M = 5.0
-LABEL_ROW_M = 4.0
+LABEL_OFFSET_M = 7.0
+LABEL_ROW_M = 6.0
 
 #: Time between the dots on a predicted path [s].
 DOT_EVERY_S = 1.0

@@ -58,6 +58,8 @@ class GuiViewer:
             window is closed).
         window_size: sumo-gui's window ``(width, height)`` [px].
         label_size: label text size [px].
+        view_box: what the view shows at first, ``(x_min, y_min, x_max, y_max)`` [m]
+            (``None``: :meth:`Scene.view_box`, the conflict and the roads to it).
     """
 
     def __init__(
@@ -68,12 +70,14 @@ class GuiViewer:
         keep_open: bool = False,
         window_size: tuple[int, int] = (1280, 800),
         label_size: float = 70.0,
+        view_box: tuple[float, float, float, float] | None = None,
     ) -> None:
         self.scene = scene
         self.delay_ms = delay_ms
         self.keep_open = keep_open
         self.window_size = window_size
         self.label_size = label_size
+        self.view_box = view_box
         self._sim: SumoSession | None = None
         self._polygons: list[str] = []
         self._pois: list[str] = []
@@ -102,7 +106,8 @@ class GuiViewer:
         step_ms = 1e3 * float(sim.run.step_s)
         sim.set_step_delay(step_ms if self.delay_ms is None else self.delay_ms)
         with contextlib.suppress(Exception):  # a view that cannot zoom still draws
-            sim.api.gui.setBoundary(VIEW_ID, *self.scene.view_box())
+            box = self.scene.view_box() if self.view_box is None else self.view_box
+            sim.api.gui.setBoundary(VIEW_ID, *box)
 
     def show(self, observation: Observation, plan: Plan) -> None:
         """Replace the previous cycle's drawings with this cycle's plan."""
