@@ -13,17 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from .palette import BRANCH_RGB, branch_hex
 from .planners.base import Plan
 
-BRANCH_COLOURS = {
-    "fast": "tab:red",
-    "keep": "tab:blue",
-    "slow": "tab:green",
-    "cross": "tab:red",
-    "stop": "tab:green",
-    "green": "tab:green",
-    "red": "tab:red",
-}
+#: Colour of each branch policy (the same in sumo-gui and in the animations).
+BRANCH_COLOURS = {policy: branch_hex(policy) for policy in BRANCH_RGB}
 
 
 def _crossing_time(t: np.ndarray, xi: np.ndarray) -> float | None:

@@ -173,7 +173,7 @@ def belief_text(plan: Plan, kind: str) -> str:
 def branch_text(policy: str, probability: float, order: str) -> str:
     """A branch's label: policy, probability and the AV's order."""
     text = f"{policy} P={probability:.2f}"
-    return text + (f", AV {order}" if order != "none" else "")
+    return text + (f", AV {order}" if order not in ("none", "") else "")
 
 
 def _dots(
