@@ -76,7 +76,11 @@ def test_sumo_gui_draws_every_branch_and_only_the_current_cycle(
             viewer.screenshot(shot, 1200, 700)
         if t in (2.0, 2.4):
             api = viewer.api
-            drawn = {i for i in api.polygon.getIDList() if i.startswith(ID_PREFIX)}
+            drawn = {
+                i
+                for i in api.polygon.getIDList()
+                if i.startswith(ID_PREFIX) and api.polygon.getType(i) != "dot"
+            }
             marks = {i for i in api.poi.getIDList() if i.startswith(ID_PREFIX)}
             drawing = tree_drawing(viewer.scene, observation.t_s, plan)
             expected = {ID_PREFIX + line.key for line in drawing.lines}

@@ -4,15 +4,17 @@
 adds its sumo-gui options to the command line, paces the steps (``--gui-delay``), zooms
 onto the conflict, and each planning cycle removes the previous cycle's drawings and adds
 the new ones (:func:`.drawing.tree_drawing`): every branch's predicted AV and HV paths
-as polylines in the branch's colour, as wide as its probability, a dot per predicted
-second, labels with each branch's probability and the AV's order, the HV's mode belief
-and the cycle's time and input. Labels are POI types, shown by the view scheme this
-module writes (``--gui-settings-file``) unless the pass-through options name their own.
+as polylines in the branch's colour, as wide as its probability, a dot (a small filled
+polygon) per predicted second, labels (POIs) with each branch's probability and the AV's
+order, the HV's mode belief and the cycle's time and input. Labels are POI types, shown
+by the view scheme this module writes (``--gui-settings-file``) unless the pass-through
+options name their own.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import tempfile
@@ -40,11 +42,17 @@ MARK_LAYER = 21
 GUI_SETTINGS = """<viewsettings>
     <scheme name="sumo_branch">
         <pois poiType_show="1" poiType_size="{size}" poiType_color="black"
-              poiType_bgColor="0,0,0,0" poiType_constantSize="1"
+              poiType_bgColor="255,255,255,190" poiType_constantSize="1"
               poiName_show="0" poiText_show="0"/>
     </scheme>
 </viewsettings>
 """
+
+
+def _circle(x_m: float, y_m: float, radius_m: float, n: int = 10) -> list[tuple[float, float]]:
+    """A polygon approximating a circle [m]."""
+    angles = [2.0 * math.pi * k / n for k in range(n)]
+    return [(x_m + radius_m * math.cos(a), y_m + radius_m * math.sin(a)) for a in angles]
 
 
 class GuiViewer:
@@ -134,9 +142,9 @@ class GuiViewer:
         """Remove every polygon and POI the viewer added."""
         api = self.api
         for polygon_id in self._polygons:
-            api.polygon.remove(polygon_id, LINE_LAYER)
+            api.polygon.remove(polygon_id)
         for poi_id in self._pois:
-            api.poi.remove(poi_id, MARK_LAYER)
+            api.poi.remove(poi_id)
         self._polygons, self._pois = [], []
 
     def draw(self, drawing: TreeDrawing) -> None:
@@ -158,6 +166,17 @@ class GuiViewer:
             self._polygons.append(polygon_id)
         for mark in drawing.marks:
             poi_id = ID_PREFIX + mark.key
+            if not mark.text:  # a dot: a filled polygon (a POI would get a label box)
+                api.polygon.add(
+                    poi_id,
+                    _circle(mark.x_m, mark.y_m, mark.size_m / 2.0),
+                    (*mark.rgb, 255),
+                    fill=True,
+                    polygonType="dot",
+                    layer=MARK_LAYER,
+                )
+                self._polygons.append(poi_id)
+                continue
             api.poi.add(
                 poi_id,
                 mark.x_m,
