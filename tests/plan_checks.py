@@ -10,14 +10,13 @@ of each branch's order at every SUMO step, and the observation ties.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 import pytest
 
 from sumo_branch.models.humans import PolicyKind, policy_acceleration
 from sumo_branch.models.vehicle import step
-from sumo_branch.planners.base import BranchPlan, Observation, Plan, Trajectory
+from sumo_branch.planners.base import BranchPlan, Observation, Plan
 from sumo_branch.scenario import Scenario
 
 #: Constraint tolerance [m, m/s, m/s^2]: the planners' feasibility tolerance (1e-4,
@@ -141,33 +140,3 @@ def _check_human(
         s, v = step(s, v, u, dt)
         assert branch.hv.xi_m[k + 1] == pytest.approx(s, abs=STATE_TOL)
         assert branch.hv.v_mps[k + 1] == pytest.approx(v, abs=STATE_TOL)
-
-
-def plan_from_dict(document: dict[str, Any]) -> Plan:
-    """Rebuild a :class:`Plan` from its ``Plan.to_dict`` form (e.g. ``plan --json``).
-
-    Args:
-        document: the JSON object; keys beyond ``Plan.to_dict``'s are ignored.
-    """
-
-    def trajectory(d: dict[str, list[float]] | None) -> Trajectory | None:
-        if d is None:
-            return None
-        return Trajectory(*(np.asarray(d[key], dtype=float) for key in ("t", "s", "v", "u")))
-
-    branches = tuple(
-        BranchPlan(
-            b["policy"], b["probability"], b["order"], trajectory(b["av"]), trajectory(b["hv"])
-        )  # type: ignore[arg-type]
-        for b in document["branches"]
-    )
-    cost = document["cost"]
-    return Plan(
-        u0_mps2=document["u0"],
-        status=document["status"],
-        solve_ms=document["solve_ms"],
-        cost=float("nan") if cost is None else cost,
-        branches=branches,
-        fallback=document["fallback"],
-        info=document["info"],
-    )

@@ -14,9 +14,10 @@ import pytest
 
 import sumo_branch.single_cycle as single_cycle
 from sumo_branch.cli import main
+from sumo_branch.plan_record import plan_from_dict
 from sumo_branch.planners.mpc import CONFIGS
 from sumo_branch.scenario import load_scenario
-from tests.plan_checks import check_plan, plan_from_dict
+from tests.plan_checks import check_plan
 
 pytestmark = pytest.mark.sumo
 
