@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from sumo_branch.models.cost import stage_cost
-from sumo_branch.models.decision import p_cross
+from sumo_branch.models.decision import p_cross_at
 from sumo_branch.models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from sumo_branch.models.vehicle import step
 from sumo_branch.planners.base import Observation
@@ -161,9 +161,8 @@ class PaperProblem:
         k = int(np.argmax(values["branch_onehot"]))
         xa, va = self.XA[k, anchor], self.VA[k, anchor]
         xh, vh = self.XH[k, anchor], self.VH[k, anchor]
-        zone = spec.human_zone_m + spec.human_length_m
-        crossing = p_cross(-xa, va, -xh, zone - xh, vh, spec.decision)
-        return [crossing if b == "cross" else 1 - crossing for b in spec.branches]
+        crossing = p_cross_at(xa, va, xh, vh, spec.human_zone_m, spec.human_length_m, spec.decision)
+        return spec.conflict_kind.model_probabilities(spec.branches, crossing)
 
     def _safety(self, j: int, k: int) -> None:
         """The paper's safety rows at every SUMO step inside prediction step ``k``."""
@@ -179,16 +178,16 @@ class PaperProblem:
                 self.opti.subject_to(row + SAFETY_MARGIN_M <= 0)
 
     def _terminal(self, j: int) -> None:
+        """The kind's terminal stopping row on the horizon's last states."""
         spec = self.spec
         n = spec.n_steps
-        xa, va = self.XA[n, j], self.VA[n, j]
-        stopping = va * va / (2.0 * spec.comfort_brake_mps2)
-        if spec.kind == "traffic_light" and spec.branches[j] == "red":
-            self.opti.subject_to(xa + stopping + spec.stop_offset_m + SAFETY_MARGIN_M <= 0)
-        elif spec.kind == "crossing" and self.orders[j] != AHEAD:
-            assert self.XH is not None
-            clear = spec.human_zone_m + spec.human_length_m - self.XH[n, j]
-            self.opti.subject_to(ca.fmin(xa + stopping, clear) + SAFETY_MARGIN_M <= 0)
+        rule = spec.rule(self.orders[j], spec.branches[j])
+        xh = 0.0 if self.XH is None else self.XH[n, j]
+        row = None
+        if rule is not None:
+            row = rule.terminal_row(self.XA[n, j], self.VA[n, j], xh, spec.comfort_brake_mps2)
+        if row is not None:
+            self.opti.subject_to(row + SAFETY_MARGIN_M <= 0)
 
     # -- solving ------------------------------------------------------------------------
     def initial_guess(self, u: np.ndarray, values: Mapping[str, Any]) -> None:
@@ -269,16 +268,15 @@ class PaperProblem:
 
 
 def _paper_row(spec: ProblemSpec, order: str, branch: str, xa: Any, xh: Any) -> Any:
-    """The paper's safety expression ``g`` (``g + margin <= 0``) of one branch and instant."""
-    if spec.kind == "traffic_light":
-        return xa + spec.stop_offset_m if branch == "red" else None
-    if spec.kind == "driver_type":  # same lane after the merge point: keep d_safe
-        if order == AHEAD:
-            return xh - ca.fmax(0, xa - spec.ego_length_m - spec.d_safe_m)
-        return xa - ca.fmax(0, xh - spec.human_length_m - spec.d_safe_m)
-    if order == AHEAD:  # never both in the conflict zone
-        return ca.fmin(xh, spec.ego_zone_m + spec.ego_length_m - xa)
-    return ca.fmin(xa, spec.human_zone_m + spec.human_length_m - xh)
+    """The paper's safety expression ``g`` (``g + margin <= 0``) of one branch and instant.
+
+    The kind's rule in its ``fmax`` / ``fmin`` form
+    (:meth:`~sumo_branch.kinds.safety.YieldRule.row`): the merge's
+    ``xi_A - fmax(0, xi_H - L_H - d)``, the intersection's "never both in the conflict
+    zone" ``fmin(xi_A, Z_H + L_H - xi_H)``, the red light's ``xi_A + stop_offset``.
+    """
+    rule = spec.rule(order, branch)
+    return None if rule is None else rule.row(xa, xh)
 
 
 def _rollout(

@@ -12,22 +12,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .models.decision import p_cross
+from .kinds.merge import pick_by_probability
 from .models.humans import HumanPolicy, PolicyKind, policy_acceleration
-from .scenario import CrossingDecision, DriverTypeDecision, Scenario, TrafficLightDecision
+from .scenario import Scenario
+
+__all__ = ["BranchEvent", "HumanAgent", "TrafficLightAgent", "pick_by_probability"]
 
 _CRAWL_MPS = 0.1
 """Speed below which a vehicle counts as standing when comparing arrival times [m/s]."""
-
-
-def pick_by_probability(names: list[str], probabilities: list[float], u: float) -> str:
-    """Inverse-CDF choice: the name whose cumulative probability interval holds ``u``."""
-    cumulative = 0.0
-    for name, probability in zip(names, probabilities, strict=True):
-        cumulative += probability
-        if u < cumulative:
-            return name
-    return names[-1]
 
 
 @dataclass
@@ -49,9 +41,11 @@ class HumanAgent:
     """The deciding human driver of the HV.
 
     Before ``s_br`` it follows ``pi_before`` (velocity tracking, blind to the AV). At
-    ``s_br`` it switches policy: merge — the driver type drawn from the scenario's
-    probabilities; intersection — cross with probability ``P_cross`` evaluated on the
-    AV's actual state at that step, else stop (and go on once the AV has left the
+    ``s_br`` it switches to the policy its conflict kind decides
+    (:meth:`~sumo_branch.kinds.base.ConflictKind.decide`): merge — the driver type drawn
+    from the scenario's probabilities; intersection — cross with probability ``P_cross``
+    evaluated on the AV's actual state at that step, else stop (and go on, the kind's
+    :meth:`~sumo_branch.kinds.base.ConflictKind.resumed_policy`, once the AV has left the
     conflict zone). After the switch a ``follow`` policy reacts to the AV when the AV is
     the vehicle ahead (see :meth:`_av_leads`).
     """
@@ -61,6 +55,7 @@ class HumanAgent:
         if human is None or scenario.human_conflict is None:
             raise ValueError(f"scenario {scenario.name} has no human vehicle")
         self.scenario = scenario
+        self.kind = scenario.conflict_kind
         self.u_decision = u_decision
         self.params = human.driver.params()
         self.xi_br_m = human.s_br_m - scenario.human_conflict.s_conflict_m
@@ -75,39 +70,17 @@ class HumanAgent:
         ``None`` at the intersection, where the decision also depends on the AV's state
         at ``s_br``. Only the Prescient planner is shown this (``Observation.oracle_branch``).
         """
-        decision = self.scenario.settings.decision
-        if not isinstance(decision, DriverTypeDecision):
-            return None
-        return pick_by_probability(
-            [t.name for t in decision.types],
-            [t.probability for t in decision.types],
-            self.u_decision,
-        )
+        return self.kind.predetermined_branch(self.scenario.settings.decision, self.u_decision)
 
     def _decide(self, t_s: float, xi_h: float, v_h: float, xi_a: float, v_a: float) -> None:
-        decision = self.scenario.settings.decision
         policies = {p.name: p for p in self.scenario.human_policies}
-        if isinstance(decision, DriverTypeDecision):
-            self.event = BranchEvent(t_s, self.predetermined_policy)  # type: ignore[arg-type]
-        elif isinstance(decision, CrossingDecision):
-            probability = self.crossing_probability(xi_h, v_h, xi_a, v_a)
-            name = "cross" if self.u_decision < probability else "stop"
-            self.event = BranchEvent(t_s, name, probability)
-        else:
-            raise ValueError(f"decision kind {decision.kind} has no human driver")
-        self.policy = policies[self.event.policy]
+        name, probability = self.kind.decide(self.scenario, self.u_decision, (xi_h, v_h, xi_a, v_a))
+        self.event = BranchEvent(t_s, name, probability)
+        self.policy = policies[name]
 
     def crossing_probability(self, xi_h: float, v_h: float, xi_a: float, v_a: float) -> float:
         """``P_cross`` on the given states; 1 once the AV has left the conflict zone."""
-        decision = self.scenario.settings.decision
-        assert isinstance(decision, CrossingDecision)
-        ego_zone = self.scenario.ego_conflict.zone_length_m
-        ego_length = self.scenario.settings.ego.length_m
-        if xi_a - ego_length > ego_zone:
-            return 1.0
-        zone = self.scenario.human_conflict.zone_length_m  # type: ignore[union-attr]
-        length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
-        return float(p_cross(-xi_a, v_a, -xi_h, zone + length - xi_h, v_h, decision.params()))
+        return self.kind.crossing_probability(self.scenario, xi_h, v_h, xi_a, v_a)
 
     def acceleration(
         self, t_s: float, xi_h: float, v_h: float, xi_a: float | None, v_a: float, dt_s: float
@@ -126,9 +99,9 @@ class HumanAgent:
         if self.event is None and xi_h >= self.xi_br_m:
             self._decide(t_s, xi_h, v_h, av_xi, v_a)
         if self.policy.kind is PolicyKind.STOP and not self._resumed and self._av_cleared(av_xi):
-            decision = self.scenario.settings.decision
-            assert isinstance(decision, CrossingDecision)
-            self.policy = HumanPolicy("go", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps)
+            resumed = self.kind.resumed_policy(self.scenario.settings.decision)
+            if resumed is not None:
+                self.policy = resumed
             self._resumed = True
         av_ahead = xi_a is not None and self._av_leads(xi_h, v_h, av_xi, v_a)
         return float(
@@ -166,10 +139,10 @@ class TrafficLightAgent:
 
     def __init__(self, scenario: Scenario, u_decision: float) -> None:
         decision = scenario.settings.decision
-        if not isinstance(decision, TrafficLightDecision):
+        if scenario.conflict_kind.needs_human:
             raise ValueError(f"scenario {scenario.name} has no uncertain traffic light")
         self.decision = decision
-        self.is_red = u_decision < decision.p_red
+        self.is_red = scenario.conflict_kind.predetermined_branch(decision, u_decision) == "red"
         self.xi_br_m = decision.s_br_m - scenario.ego_conflict.s_conflict_m
         self.event: BranchEvent | None = None
 

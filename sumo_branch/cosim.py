@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .agents import HumanAgent, TrafficLightAgent
-from .metrics import crossed_on_red, first_time_reaching, merge_gap_m, percentiles_ms, zone_gap_m
+from .agents import HumanAgent
+from .kinds import PairGeometry
+from .metrics import crossed_on_red, first_time_reaching, percentiles_ms
 from .models.cost import stage_cost
 from .models.vehicle import no_reverse
 from .planners.base import Observation, Plan, Planner, VehicleState, make_planner
@@ -189,9 +190,10 @@ class _Loop:
         self.dt = settings.step_s
         self.ego = settings.ego
         self.human_agent = HumanAgent(scenario, u_decision) if scenario.human_conflict else None
-        self.light = (
-            TrafficLightAgent(scenario, u_decision) if scenario.kind == "traffic_light" else None
-        )
+        self.kind = scenario.conflict_kind
+        self.light = self.kind.light_agent(scenario, u_decision)
+        self.geometry = PairGeometry.from_scenario(scenario)
+        self.reveal_after_s = self.kind.reveal_after_s(settings.decision)
         self.records: list[dict[str, Any]] = []
         self.plans: list[tuple[float, Plan]] = []
         self.solve_ms: list[float] = []
@@ -300,7 +302,7 @@ class _Loop:
             event = self.human_agent.event
             if event is not None:
                 branched, t_branch = True, event.t_s
-                if t >= event.t_s + self.scenario.settings.planner.dt_obs_s - 1e-9:
+                if t >= event.t_s + self.reveal_after_s - 1e-9:
                     branch = event.policy
             oracle = self.human_agent.predetermined_policy
         if self.light is not None:
@@ -364,17 +366,7 @@ class _Loop:
     def _gap(self, xi_a: float, xi_h: float | None) -> float | None:
         if xi_h is None or self.human_agent is None:
             return None
-        human = self.scenario.settings.human
-        if self.scenario.kind == "driver_type":
-            return merge_gap_m(xi_a, self.ego.length_m, xi_h, human.length_m)  # type: ignore[union-attr]
-        return zone_gap_m(
-            xi_a,
-            self.ego.length_m,
-            self.scenario.ego_conflict.zone_length_m,
-            xi_h,
-            human.length_m,
-            self.scenario.human_conflict.zone_length_m,  # type: ignore[union-attr]
-        )
+        return self.kind.gap_m(self.geometry, xi_a, xi_h)
 
     # -- the summary ------------------------------------------------------------------
     def summary(self, seed: int) -> dict[str, Any]:

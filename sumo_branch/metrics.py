@@ -1,6 +1,7 @@
 """Safety and performance measures of an episode, on positions ``xi`` (pure functions).
 
-SUMO registers no collisions at unregulated junctions, so safety is our own check:
+SUMO registers no collisions at unregulated junctions, so safety is our own check, the
+gap each conflict kind derives from its safety rule (:mod:`sumo_branch.kinds.safety`):
 
 - merge: after the merge point both vehicles share one lane. The bumper gap of the
   follower to the leader, ``xi_lead - L_lead - xi_follow``, counts once the follower's
@@ -17,16 +18,18 @@ import math
 
 import numpy as np
 
+from .kinds.base import PairGeometry
+from .kinds.crossing import CrossingKind
+from .kinds.merge import MergeKind
+
 
 def merge_gap_m(xi_a: float, length_a: float, xi_h: float, length_h: float) -> float | None:
-    """Bumper gap on the shared lane [m], or ``None`` while the follower is not on it."""
-    if xi_a >= xi_h:
-        lead_xi, lead_length, follow_xi = xi_a, length_a, xi_h
-    else:
-        lead_xi, lead_length, follow_xi = xi_h, length_h, xi_a
-    if follow_xi < 0.0:
-        return None
-    return lead_xi - lead_length - follow_xi
+    """Bumper gap on the shared lane [m], or ``None`` while the follower is not on it.
+
+    The merge kind's rule (:meth:`~sumo_branch.kinds.safety.YieldRule.gap_m`).
+    """
+    geometry = PairGeometry(ego_length_m=length_a, ego_zone_m=0.0, human_length_m=length_h)
+    return MergeKind().gap_m(geometry, xi_a, xi_h)
 
 
 def outside_zone_m(xi: float, length: float, zone_length: float) -> float:
@@ -42,8 +45,14 @@ def zone_gap_m(
     length_h: float,
     zone_h: float,
 ) -> float:
-    """Intersection gap [m]: negative iff both vehicles are inside their conflict zones."""
-    return max(outside_zone_m(xi_a, length_a, zone_a), outside_zone_m(xi_h, length_h, zone_h))
+    """Intersection gap [m]: negative iff both vehicles are inside their conflict zones.
+
+    The crossing kind's rule: ``max(outside_A, outside_H)`` of :func:`outside_zone_m`.
+    """
+    geometry = PairGeometry(length_a, zone_a, length_h, zone_h)
+    gap = CrossingKind().gap_m(geometry, xi_a, xi_h)
+    assert gap is not None
+    return gap
 
 
 def crossed_on_red(xi_before: float, xi_after: float, red: bool) -> bool:

@@ -20,27 +20,23 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Union
 
 import numpy as np
 import tomllib
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import Field, ValidationError, field_validator
 
+from .kinds import ConflictKind, RouteConflict, conflict_kind, decision_schemas, kind_names
+from .kinds.crossing import CrossingDecision
+from .kinds.light import TrafficLightDecision
+from .kinds.merge import DriverTypeDecision, DriverTypeOption
 from .models.cost import CostWeights
-from .models.decision import DecisionParams
 from .models.humans import DriverParams, HumanPolicy, PolicyKind
+from .schema import NonNegativeFloat, PositiveFloat, ScenarioError
+from .schema import Settings as _Settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS_DIR = REPO_ROOT / "scenarios"
-
-_PROBABILITY_TOLERANCE = 1e-6
 
 #: Decimals kept of a random initial value (a row or a summary shows exactly what ran).
 INITIAL_DECIMALS = 6
@@ -53,26 +49,6 @@ RANDOM_INITIAL_STREAM = 1
 _NOT_INITIAL = ("seed", "step_s", "duration_s")
 #: Up to this many keys every corner of the ranges is checked (else the two extremes).
 _MAX_CORNER_KEYS = 10
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used: names the file, the field and the reason."""
-
-    def __init__(self, file: Path | str, field: str | None, reason: str) -> None:
-        self.file = str(file)
-        self.field = field
-        self.reason = reason
-        where = f"{self.file}: {field}: " if field else f"{self.file}: "
-        super().__init__(where + reason)
-
-
-class _Settings(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-PositiveFloat = Annotated[float, Field(gt=0.0)]
-NonNegativeFloat = Annotated[float, Field(ge=0.0)]
-Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class SumoSettings(_Settings):
@@ -151,98 +127,21 @@ class HumanSettings(_Settings):
     driver: DriverSettings = Field(default_factory=DriverSettings)
 
 
-class DriverTypeOption(_Settings):
-    """One merge driver type: a vehicle-following policy with its reference speed."""
+#: The decision of a scenario file: one of the registered conflict kinds' schemas,
+#: told apart by its ``kind`` tag.
+Decision = Annotated[Union[decision_schemas()], Field(discriminator="kind")]  # noqa: UP007
 
-    name: str = Field(min_length=1)
-    v_ref_mps: PositiveFloat
-    probability: Probability
-
-
-class DriverTypeDecision(_Settings):
-    """Merge: at ``s_br`` the HV becomes a fast / keep / slow driver."""
-
-    kind: Literal["driver_type"]
-    types: list[DriverTypeOption] = Field(min_length=1)
-
-    @model_validator(mode="after")
-    def _check(self) -> DriverTypeDecision:
-        _check_probabilities({t.name: t.probability for t in self.types}, "types")
-        return self
-
-
-class CrossingDecision(_Settings):
-    """Intersection: at ``s_br`` the HV crosses or stops, sampled from ``P_cross``.
-
-    Attributes:
-        v_cross_mps: reference speed of the ``cross`` policy (keeps its speed) [m/s].
-        stop_margin_m: the ``stop`` policy halts this far before the conflict zone [m].
-        a_per_s, b_per_s, w, accel_max_mps2, decel_max_mps2, v_limit_mps, v_eps_mps:
-            parameters of the decision model (:class:`DecisionParams`; assumptions, see
-            the README).
-        fixed_probabilities: the probabilities the ``--fixed-probabilities`` planner
-            variant assumes, ``{cross = .., stop = ..}``.
-    """
-
-    kind: Literal["crossing"]
-    v_cross_mps: PositiveFloat
-    stop_margin_m: NonNegativeFloat = 2.0
-    a_per_s: float = DecisionParams.a_per_s
-    b_per_s: float = DecisionParams.b_per_s
-    w: Probability = DecisionParams.w
-    accel_max_mps2: PositiveFloat = DecisionParams.accel_max_mps2
-    decel_max_mps2: PositiveFloat = DecisionParams.decel_max_mps2
-    v_limit_mps: PositiveFloat = DecisionParams.v_limit_mps
-    v_eps_mps: PositiveFloat = DecisionParams.v_eps_mps
-    fixed_probabilities: dict[str, Probability] = Field(
-        default_factory=lambda: {"cross": 0.5, "stop": 0.5}
-    )
-
-    @model_validator(mode="after")
-    def _check(self) -> CrossingDecision:
-        if set(self.fixed_probabilities) != {"cross", "stop"}:
-            raise ValueError(
-                "fixed_probabilities must name exactly 'cross' and 'stop', got "
-                f"{sorted(self.fixed_probabilities)}"
-            )
-        _check_probabilities(self.fixed_probabilities, "fixed_probabilities")
-        return self
-
-    def params(self) -> DecisionParams:
-        """The pure-model parameters."""
-        return DecisionParams(
-            a_per_s=self.a_per_s,
-            b_per_s=self.b_per_s,
-            w=self.w,
-            accel_max_mps2=self.accel_max_mps2,
-            decel_max_mps2=self.decel_max_mps2,
-            v_limit_mps=self.v_limit_mps,
-            v_eps_mps=self.v_eps_mps,
-        )
-
-
-class TrafficLightDecision(_Settings):
-    """Traffic light: red with probability ``p_red``, revealed to the AV at its ``s_br``.
-
-    Attributes:
-        tls_id: id of the traffic light in the network.
-        p_red: probability that the light is red when the AV reaches ``s_br``.
-        s_br_m: path length along the AV's route at which it sees the light [m].
-        red_duration_s: a red light turns green this long after it was revealed [s].
-        assumed_p_red: the red probability the planners assume (``None``: ``p_red``);
-            the paper's Branch MPC assumes 0.5 whatever the true probability.
-    """
-
-    kind: Literal["traffic_light"]
-    tls_id: str = "light"
-    p_red: Probability
-    s_br_m: NonNegativeFloat
-    red_duration_s: PositiveFloat = 10.0
-    assumed_p_red: Probability | None = None
-
-
-Decision = Annotated[
-    DriverTypeDecision | CrossingDecision | TrafficLightDecision, Field(discriminator="kind")
+__all__ = [
+    "CrossingDecision",
+    "Decision",
+    "DriverTypeDecision",
+    "DriverTypeOption",
+    "RouteConflict",
+    "Scenario",
+    "ScenarioError",
+    "ScenarioFile",
+    "TrafficLightDecision",
+    "load_scenario",
 ]
 
 
@@ -266,7 +165,8 @@ class PlannerSettings(_Settings):
         period_s: planning period [s]; a multiple of the SUMO step.
         horizon_s: prediction horizon [s].
         dt_s: prediction step [s]; a multiple of the SUMO step.
-        dt_obs_s: observation delay ``dt_obs`` after branching [s].
+        dt_obs_s: the observation delay ``dt_obs`` after branching the planner assumes [s]
+            (``None``: the world's, ``decision.reveal_after_s``).
         d_safe_m: bumper-to-bumper distance kept after the merge point [m].
         zone_margin_m: margin around the intersection's conflict zone [m].
         interaction: predict the HV as interaction-aware (reacting to the AV).
@@ -279,7 +179,7 @@ class PlannerSettings(_Settings):
     period_s: PositiveFloat = 0.2
     horizon_s: PositiveFloat = 8.0
     dt_s: PositiveFloat = 0.2
-    dt_obs_s: NonNegativeFloat = 0.6
+    dt_obs_s: NonNegativeFloat | None = None
     d_safe_m: NonNegativeFloat = 4.0
     zone_margin_m: NonNegativeFloat = 1.0
     interaction: bool = True
@@ -327,23 +227,6 @@ class ScenarioFile(_Settings):
 
 
 @dataclass(frozen=True)
-class RouteConflict:
-    """Where a route meets the conflict, from the network geometry.
-
-    Attributes:
-        s_conflict_m: path length of the conflict point: merge point, start of the
-            intersection's conflict zone (including the margin) or the stop line [m].
-        zone_length_m: length of the conflict zone along the route (0 for a merge point
-            or a stop line) [m].
-        route_length_m: total path length of the route [m].
-    """
-
-    s_conflict_m: float
-    zone_length_m: float
-    route_length_m: float
-
-
-@dataclass(frozen=True)
 class Scenario:
     """A loaded, validated scenario: the settings plus what the network tells about them.
 
@@ -370,8 +253,18 @@ class Scenario:
 
     @property
     def kind(self) -> str:
-        """``driver_type`` (merge), ``crossing`` (intersection) or ``traffic_light``."""
+        """The conflict kind's name: ``driver_type`` (merge), ``crossing`` or ``traffic_light``."""
         return self.settings.decision.kind
+
+    @property
+    def conflict_kind(self) -> ConflictKind:
+        """The conflict kind object (:mod:`sumo_branch.kinds`): ask it, do not compare names."""
+        return conflict_kind(self.settings.decision.kind)
+
+    @property
+    def dt_obs_s(self) -> float:
+        """The planner's observation window ``dt_obs`` [s] (default: when the world reveals)."""
+        return self.conflict_kind.observation_window_s(self)
 
     @property
     def steps_per_plan(self) -> int:
@@ -381,18 +274,7 @@ class Scenario:
     @cached_property
     def human_policies(self) -> tuple[HumanPolicy, ...]:
         """The HV's possible policies after ``s_br`` (the tree's child branches)."""
-        decision = self.settings.decision
-        if isinstance(decision, DriverTypeDecision):
-            return tuple(
-                HumanPolicy(t.name, PolicyKind.FOLLOW, v_ref_mps=t.v_ref_mps)
-                for t in decision.types
-            )
-        if isinstance(decision, CrossingDecision):
-            return (
-                HumanPolicy("cross", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps),
-                HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=-decision.stop_margin_m),
-            )
-        return ()
+        return self.conflict_kind.human_policies(self.settings.decision)
 
     @cached_property
     def human_policy_before(self) -> HumanPolicy | None:
@@ -479,12 +361,6 @@ def _set_dotted(data: dict[str, Any], keys: Sequence[str], value: Any) -> None:
     for key in keys[:-1]:
         node = node.setdefault(key, {})
     node[keys[-1]] = value
-
-
-def _check_probabilities(probabilities: Mapping[str, float], field: str) -> None:
-    total = sum(probabilities.values())
-    if not math.isclose(total, 1.0, abs_tol=_PROBABILITY_TOLERANCE):
-        raise ValueError(f"{field}: probabilities sum to {total:g}, not 1")
 
 
 def resolve_named_toml(
@@ -577,7 +453,7 @@ def _field_name(location: Sequence[int | str]) -> str:
     for item in location:
         if isinstance(item, int):
             parts.append(f"[{item}]")
-        elif item in ("driver_type", "crossing", "traffic_light") and parts == ["decision"]:
+        elif item in kind_names() and parts == ["decision"]:
             continue  # the discriminated-union tag pydantic inserts
         else:
             parts.append(("." if parts else "") + item)
@@ -675,24 +551,19 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
         additional.append(resolved)
 
     decision = settings.decision
-    margin = settings.planner.zone_margin_m if decision.kind == "crossing" else 0.0
+    kind = conflict_kind(decision.kind)
 
     def conflict(route: Sequence[str], field: str) -> RouteConflict:
         try:
             geometry = route_geometry(network_file, route)
         except ValueError as err:
             raise ScenarioError(path, field, str(err)) from None
-        if decision.kind == "driver_type":
-            return RouteConflict(geometry.junction_exit_m, 0.0, geometry.length_m)
-        if decision.kind == "crossing":
-            zone = geometry.junction_exit_m - geometry.junction_entry_m + 2.0 * margin
-            return RouteConflict(geometry.junction_entry_m - margin, zone, geometry.length_m)
-        return RouteConflict(geometry.junction_entry_m, 0.0, geometry.length_m)
+        return kind.route_conflict(geometry, settings)
 
     ego_conflict = conflict(settings.ego.route, "ego.route")
     _check_departure(path, "ego", settings.ego.depart_pos_m, ego_conflict)
     human_conflict = None
-    if decision.kind in ("driver_type", "crossing"):
+    if kind.needs_human:
         human = settings.human
         if human is None:
             raise ScenarioError(path, "human", f"a '{decision.kind}' decision needs a [human]")
@@ -705,15 +576,8 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
                 f"{human.s_br_m:g} m must lie after the departure ({human.depart_pos_m:g} m) "
                 f"and before the conflict point at {human_conflict.s_conflict_m:.1f} m",
             )
-    elif isinstance(decision, TrafficLightDecision):
-        if not settings.ego.depart_pos_m < decision.s_br_m < ego_conflict.s_conflict_m:
-            raise ScenarioError(
-                path,
-                "decision.s_br_m",
-                f"{decision.s_br_m:g} m must lie after the AV's departure "
-                f"({settings.ego.depart_pos_m:g} m) and before the stop line at "
-                f"{ego_conflict.s_conflict_m:.1f} m",
-            )
+    else:
+        kind.check(path, settings, ego_conflict)
     return Scenario(
         file=path,
         settings=settings,

@@ -260,14 +260,16 @@ def test_the_light_is_revealed_only_at_s_br() -> None:
     assert sides == {True, False}
 
 
-def test_hv_policy_is_observed_dt_obs_after_branching() -> None:
-    scenario = load_scenario("merge")
+@pytest.mark.parametrize("reveal_after_s", [0.6, 1.0])
+def test_hv_policy_is_revealed_by_the_world_after_branching(reveal_after_s: float) -> None:
+    # The world's setting (decision.reveal_after_s), not the planner's belief (dt_obs_s).
+    scenario = load_scenario("merge", **{"decision.reveal_after_s": reveal_after_s})
     planner = ScriptedPlanner(lambda t: 0.0)
     run_episode(scenario, planner, seed=0)
     branched = [o for o in planner.seen if o.human_branched]
     assert branched, "the HV never reached s_br"
     t_br = branched[0].t_branch_s
-    dt_obs = scenario.settings.planner.dt_obs_s
+    dt_obs = reveal_after_s
     knowns = set()
     for observation in branched:
         # 1e-9 s: round-off of k * 0.1 s, far below one 0.1 s step.
@@ -393,7 +395,7 @@ def test_run_json_stdout_holds_only_the_json(capfd: pytest.CaptureFixture) -> No
     """Whatever C code prints to fd 1 during the run (Ipopt, SUMO) goes to stderr."""
     import os
 
-    from sumo_branch.planners.base import Plan, register_planner
+    from sumo_branch.planners import Plan, register_planner
 
     class Noisy:
         name = "noisy"

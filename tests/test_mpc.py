@@ -17,7 +17,7 @@ import pytest
 from sumo_branch.agents import HumanAgent
 from sumo_branch.models.humans import PolicyKind, policy_acceleration
 from sumo_branch.models.vehicle import step
-from sumo_branch.planners.base import Observation, Plan, VehicleState, make_planner, planner_names
+from sumo_branch.planners import Observation, Plan, VehicleState, make_planner, planner_names
 from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
 from sumo_branch.scenario import Scenario, load_scenario
 

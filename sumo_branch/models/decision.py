@@ -139,3 +139,30 @@ def p_cross(
         ct_stop(hv_to_zone_m, v_hv_mps, params),
         params,
     )
+
+
+def p_cross_at(
+    xi_a_m: Scalar,
+    v_a_mps: Scalar,
+    xi_h_m: Scalar,
+    v_h_mps: Scalar,
+    human_zone_m: float,
+    human_length_m: float,
+    params: DecisionParams,
+) -> Scalar:
+    """:func:`p_cross` of the vehicles' positions relative to their conflict zones.
+
+    The one mapping of states to the model's distances, used by the simulated HV, the
+    planner's NLP and the benchmark's reference alike.
+
+    Args:
+        xi_a_m: AV front relative to its zone's start, ``s - s_conflict`` [m].
+        v_a_mps: AV speed [m/s].
+        xi_h_m: HV front relative to its zone's start [m].
+        v_h_mps: HV speed [m/s].
+        human_zone_m: the zone's length along the HV's route ``Z_H`` [m].
+        human_length_m: HV length ``L_H`` [m].
+        params: model parameters.
+    """
+    to_clear_m = human_zone_m + human_length_m - xi_h_m
+    return p_cross(-xi_a_m, v_a_mps, -xi_h_m, to_clear_m, v_h_mps, params)

@@ -72,13 +72,9 @@ class IdmPlanner:
         """One cycle."""
         start = time.perf_counter()
         ego = observation.ego
-        kind = self.scenario.kind
-        if kind == "traffic_light":
-            u = self._traffic_light(observation)
-        elif kind == "driver_type":
-            u = self._merge(observation)
-        else:
-            u = self._intersection(observation)
+        u, self._yielding = self.scenario.conflict_kind.idm_acceleration(
+            self, observation, self._yielding
+        )
         u = max(-self.b_max, min(self.a_max, u))
         return Plan(
             u0_mps2=u,
@@ -87,54 +83,14 @@ class IdmPlanner:
             info={"yielding": self._yielding, "v_mps": ego.v_mps},
         )
 
-    def _stop_at(self, v: float, xi: float, xi_stop: float) -> float:
+    def stop_at(self, v: float, xi: float, xi_stop: float) -> float:
+        """IDM acceleration [m/s^2] to stop with the front at ``xi_stop`` [m]."""
         return self.idm(v, xi_stop - xi)
 
-    def _traffic_light(self, obs: Observation) -> float:
-        ego = obs.ego
-        if obs.light_red and ego.xi_m < 0.0:
-            self._yielding = True
-            return self._stop_at(ego.v_mps, ego.xi_m, -0.5)
-        self._yielding = False
-        return self.idm(ego.v_mps)
-
-    def _merge(self, obs: Observation) -> float:
-        ego, human = obs.ego, obs.human
-        if human is None or ego.xi_m > human.xi_m + 2.0 * self.length:
-            self._yielding = False
-            return self.idm(ego.v_mps)
-        if not self._yielding:
-            t_ego = _time_to(-ego.xi_m, ego.v_mps)
-            t_human = _time_to(-human.xi_m, human.v_mps)
-            ahead_now = ego.xi_m > human.xi_m
-            self._yielding = not (ahead_now or t_ego + self.params.gap_time_s < t_human)
-        if self._yielding:
-            human_length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
-            gap = human.xi_m - human_length - ego.xi_m
-            u = self.idm(ego.v_mps, gap, human.v_mps)
-            # Side by side on separate lanes the projected gap is near zero; there is room
-            # to open it comfortably while the merge point is far.
-            far_m = ego.v_mps**2 / (2.0 * self.b_comf) + self.params.standstill_m
-            return max(u, -self.b_comf) if -ego.xi_m > far_m else u
-        return self.idm(ego.v_mps)
-
-    def _intersection(self, obs: Observation) -> float:
-        ego, human = obs.ego, obs.human
-        zone_ego = self.scenario.ego_conflict.zone_length_m
-        if human is None or ego.xi_m >= 0.0:
-            self._yielding = False
-            return self.idm(ego.v_mps)
-        zone_human = self.scenario.human_conflict.zone_length_m  # type: ignore[union-attr]
-        human_length = self.scenario.settings.human.length_m  # type: ignore[union-attr]
-        cleared = human.xi_m - human_length > zone_human
-        waiting = human.xi_m < 0.0 and human.v_mps < 0.3 and obs.branch == "stop"
-        t_clear = _time_to(zone_ego + self.length - ego.xi_m, ego.v_mps)
-        t_human = _time_to(-human.xi_m, human.v_mps) if human.xi_m < 0.0 else 0.0
-        go = cleared or waiting or t_clear + self.params.gap_time_s < t_human
-        self._yielding = not go
-        if go:
-            return self.idm(ego.v_mps)
-        return self._stop_at(ego.v_mps, ego.xi_m, -0.5)
+    @staticmethod
+    def time_to(distance_m: float, v_mps: float) -> float:
+        """Time to cover a distance at the current speed [s] (inf when standing)."""
+        return _time_to(distance_m, v_mps)
 
 
 def _time_to(distance_m: float, v_mps: float) -> float:

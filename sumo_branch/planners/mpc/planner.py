@@ -56,8 +56,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ...agents import HumanAgent
-from ...scenario import CrossingDecision, DriverTypeDecision, Scenario, TrafficLightDecision
+from ...kinds.safety import Vehicle
+from ...scenario import Scenario
 from ...tree import (
     Phase,
     ScenarioTree,
@@ -172,7 +172,8 @@ class TreeMpcPlanner:
         self.combinations: list[Orders] = chosen
         self.solver_settings = solver_settings or SolverSettings()
         self._index = {name: j for j, name in enumerate(self.spec.branches)}
-        self._agent = HumanAgent(scenario, 0.0) if scenario.kind == "crossing" else None
+        self.kind = scenario.conflict_kind
+        self._decides = self.kind.decision_model(scenario.settings.decision) is not None
         self._warm: dict[Orders, tuple[float, np.ndarray]] = {}
         # the multipliers of each problem's last solution (key: orders, realised column)
         self._duals: dict[tuple[Orders, int | None], tuple[ca.DM, ca.DM]] = {}
@@ -225,11 +226,7 @@ class TreeMpcPlanner:
     def _plan(self, observation: Observation, start: float) -> Plan:
         cycle = self._cycle(observation, self._branching_estimate(observation))
         best, tried = self._solve_all(observation, cycle)
-        if (
-            best is not None
-            and self.scenario.kind == "traffic_light"
-            and cycle.tree.phase is Phase.BEFORE
-        ):
+        if best is not None and self.kind.branches_at_ego and cycle.tree.phase is Phase.BEFORE:
             # The light branches when the AV reaches s_br, which depends on the plan:
             # re-solve once if the plan moves the branching step.
             orders, _result, prediction = best
@@ -539,9 +536,10 @@ class TreeMpcPlanner:
         w = np.zeros((n, n_br))
         first = slice(0, n // 2)
         for j, order in enumerate(orders):
+            rule = self.spec.rule(order, self.spec.branches[j])
             if order == AHEAD:
                 w[first, j] = accel
-            elif order == BEHIND or self.spec.branches[j] == "red":
+            elif rule is not None and rule.yielder is Vehicle.AV:  # behind, or a red light
                 w[first, j] = brake
         if shared == AHEAD:
             w[:k_known, :] = accel
@@ -575,7 +573,7 @@ class TreeMpcPlanner:
                 t_branch = (
                     observation.t_s if observation.t_branch_s is None else observation.t_branch_s
                 )
-                dt_obs = self.scenario.settings.planner.dt_obs_s
+                dt_obs = self.scenario.dt_obs_s
                 n_left = steps_left(t_branch + dt_obs - observation.t_s, self.dt_s)
                 tree = ScenarioTree.observing(
                     names,
@@ -595,11 +593,7 @@ class TreeMpcPlanner:
         name = observation.branch
         if name is None and self.config.prescient:
             name = observation.oracle_branch
-        if self.scenario.kind == "traffic_light":
-            if observation.branch is not None and observation.light_red is False:
-                name = "green"  # a red light that has turned green
-            if observation.ego.xi_m >= 0.0 and name is not None:
-                name = "green"  # past the line: the light no longer constrains
+        name = self.kind.realised_branch(observation, name)
         if name is None:
             return None
         if name not in self._index:
@@ -607,16 +601,14 @@ class TreeMpcPlanner:
         return self._index[name]
 
     def _n_obs(self) -> int:
-        if self.scenario.kind == "traffic_light":
-            return 0  # the light's colour is seen at s_br, without delay
-        return observation_steps(self.scenario.settings.planner.dt_obs_s, self.dt_s)
+        return observation_steps(self.scenario.dt_obs_s, self.dt_s)
 
     def _branching_estimate(self, observation: Observation) -> int:
         """Steps until the branching (``0`` once branched, ``> N``: beyond the horizon)."""
         if observation.human_branched:
             return 0
         n = self.spec.n_steps
-        if self.scenario.kind == "traffic_light":
+        if self.kind.branches_at_ego:
             return self._light_step(self._previous_av_positions(observation))
         if observation.human is None:
             return n + 1
@@ -644,8 +636,7 @@ class TreeMpcPlanner:
     def _light_step(self, xi_a: np.ndarray) -> int:
         """The AV's branching step on predicted positions ``xi_a`` (it sees the light)."""
         decision = self.scenario.settings.decision
-        assert isinstance(decision, TrafficLightDecision)
-        xi_br = decision.s_br_m - self.scenario.ego_conflict.s_conflict_m
+        xi_br = decision.s_br_m - self.scenario.ego_conflict.s_conflict_m  # type: ignore[union-attr]
         return branching_step(xi_a, xi_br)
 
     def _previous_av_positions(self, observation: Observation) -> np.ndarray:
@@ -667,19 +658,10 @@ class TreeMpcPlanner:
         self, observation: Observation, k_branch: int
     ) -> tuple[np.ndarray, bool]:
         decision = self.scenario.settings.decision
-        if isinstance(decision, DriverTypeDecision):
-            by_name = {t.name: t.probability for t in decision.types}
-            return np.array([by_name[b] for b in self.spec.branches]), False
-        if isinstance(decision, TrafficLightDecision):
-            # ``assumed_p_red`` (what the planner believes, if the scenario sets it) may
-            # differ from the light's true ``p_red``; read defensively until it exists.
-            assumed = getattr(decision, "assumed_p_red", None)
-            p_red = float(decision.p_red if assumed is None else assumed)
-            return np.array([1.0 - p_red, p_red]), False
-        assert isinstance(decision, CrossingDecision)
-        if self.fixed_probabilities:
-            fixed = decision.fixed_probabilities
-            return np.array([fixed[b] for b in self.spec.branches]), False
+        branches, fixed = self.spec.branches, self.fixed_probabilities
+        prior = self.kind.prior_probabilities(decision, branches, fixed)
+        if prior is not None:
+            return prior, False
         if observation.human_branched:
             # The HV decided between the last cycles: its probability is a number now,
             # evaluated on the last states before the decision.
@@ -694,18 +676,16 @@ class TreeMpcPlanner:
         weight = self.config.contingency_weight
         if weight is None:
             return probability, from_model
-        if self.scenario.kind == "traffic_light":
-            nominal = self._index["green"]
-        else:
-            nominal = int(np.argmax(probability))
+        nominal = self.kind.nominal_branch(self.spec.branches, probability)
         weights = np.full(self.spec.n_branches, weight)
         weights[nominal] = 1.0
         return weights, False
 
     def _crossing_numbers(self, observation: Observation) -> np.ndarray:
-        if observation.human is None or self._agent is None:
+        if observation.human is None or not self._decides:
             return np.full(self.spec.n_branches, 1.0 / self.spec.n_branches)
-        p = self._agent.crossing_probability(
+        p = self.kind.crossing_probability(
+            self.scenario,
             observation.human.xi_m,
             observation.human.v_mps,
             observation.ego.xi_m,
@@ -715,7 +695,7 @@ class TreeMpcPlanner:
 
     def _crossing_numbers_predicted(self, observation: Observation, k_branch: int) -> np.ndarray:
         """``P_cross`` on the predicted states at the branching step (guess / Contingency)."""
-        if observation.human is None or self._agent is None:
+        if observation.human is None or not self._decides:
             return np.full(self.spec.n_branches, 1.0 / self.spec.n_branches)
         xi_h, v_h = self._hv_before(observation)
         xi_a = self._previous_av_positions(observation)
@@ -725,14 +705,13 @@ class TreeMpcPlanner:
         if previous is not None and previous.branches and not previous.fallback:
             av = previous.branches[0].av
             v_a = float(np.interp(observation.t_s + k * self.dt_s, av.t_s, av.v_mps))
-        p = self._agent.crossing_probability(float(xi_h[k]), float(v_h[k]), float(xi_a[k]), v_a)
+        p = self.kind.crossing_probability(
+            self.scenario, float(xi_h[k]), float(v_h[k]), float(xi_a[k]), v_a
+        )
         return self._cross_stop(p)
 
     def _cross_stop(self, p_cross: float) -> np.ndarray:
-        out = np.zeros(self.spec.n_branches)
-        out[self._index["cross"]] = p_cross
-        out[self._index["stop"]] = 1.0 - p_cross
-        return out
+        return np.array(self.kind.model_probabilities(self.spec.branches, p_cross), dtype=float)
 
     # -- parameters and combinations --------------------------------------------------
     def _values(

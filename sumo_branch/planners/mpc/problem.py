@@ -63,12 +63,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ...kinds import ConflictKind, PairGeometry, YieldRule, conflict_kind
+from ...kinds.light import LIGHT_BRANCHES
+from ...kinds.safety import AHEAD, BEHIND, NO_ORDER
 from ...models.cost import CostWeights, stage_cost
-from ...models.decision import DecisionParams, p_cross
+from ...models.decision import DecisionParams, p_cross_at
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, policy_acceleration
-from ...models.sym import fmax, fmin, if_else
 from ...models.vehicle import step
-from ...scenario import CrossingDecision, Scenario
+from ...scenario import Scenario
 from .solver import (
     IPOPT,
     SQP,
@@ -88,11 +90,7 @@ SAFETY_MARGIN_M = 0.01
 #: Weight pulling a tied free input onto the shared one [1/(m/s^2)^2].
 TIE_REGULARISATION = 1.0e-6
 
-AHEAD = "ahead"
-BEHIND = "behind"
-NO_ORDER = "none"
-
-LIGHT_BRANCHES = ("green", "red")
+__all__ = ["AHEAD", "BEHIND", "LIGHT_BRANCHES", "NO_ORDER", "ProblemSpec", "TreeProblem"]
 
 Orders = tuple[str, ...]
 
@@ -102,7 +100,8 @@ class ProblemSpec:
     """What is fixed for a planner's episode: structure and constants of the NLP.
 
     Attributes:
-        kind: ``driver_type`` (merge), ``crossing`` (intersection) or ``traffic_light``.
+        kind: the conflict kind's name (:mod:`sumo_branch.kinds`; ask
+            :attr:`conflict_kind`).
         branches: branch names (HV policies, or ``green`` / ``red``).
         policy_kinds: each branch's HV policy kind (``None`` for the light).
         n_steps: prediction steps ``N`` = ``horizon / dt``.
@@ -172,13 +171,14 @@ class ProblemSpec:
             "comfort_brake_mps2": ego.comfort_brake_mps2,
             "substeps": max(1, round(planner.dt_s / settings.step_s)),
         }
-        if scenario.kind == "traffic_light":
-            return cls(branches=LIGHT_BRANCHES, policy_kinds=(None, None), **common)
+        kind = scenario.conflict_kind
+        if not kind.needs_human:
+            branches = kind.branch_names(scenario)
+            return cls(branches=branches, policy_kinds=(None,) * len(branches), **common)
         human = settings.human
         if human is None or scenario.human_conflict is None:
             raise ValueError(f"scenario {scenario.name}: a '{scenario.kind}' tree needs an HV")
         policies = scenario.human_policies
-        decision = settings.decision
         return cls(
             branches=tuple(p.name for p in policies),
             policy_kinds=tuple(p.kind for p in policies),
@@ -186,14 +186,28 @@ class ProblemSpec:
             human_length_m=human.length_m,
             d_safe_m=planner.d_safe_m,
             human_zone_m=scenario.human_conflict.zone_length_m,
-            decision=decision.params() if isinstance(decision, CrossingDecision) else None,
+            decision=kind.decision_model(settings.decision),
             **common,
         )
 
     @property
+    def conflict_kind(self) -> ConflictKind:
+        """The conflict kind object."""
+        return conflict_kind(self.kind)
+
+    @property
     def has_human(self) -> bool:
         """The tree predicts an HV."""
-        return self.kind != "traffic_light"
+        return self.conflict_kind.needs_human
+
+    @property
+    def geometry(self) -> PairGeometry:
+        """The constants the safety rules are stated in."""
+        return PairGeometry.of(self)
+
+    def rule(self, order: str, branch: str) -> YieldRule | None:
+        """The safety rule of one branch under one order (``None``: unconstrained)."""
+        return self.conflict_kind.rule(self.geometry, order, branch)
 
     @property
     def n_branches(self) -> int:
@@ -202,9 +216,7 @@ class ProblemSpec:
 
     def order_combinations(self) -> list[Orders]:
         """Every order combination (``2^J``; one, ``none``, for the light)."""
-        if not self.has_human:
-            return [(NO_ORDER,) * self.n_branches]
-        return list(itertools.product((BEHIND, AHEAD), repeat=self.n_branches))
+        return list(itertools.product(self.conflict_kind.orders, repeat=self.n_branches))
 
     def single(self, branch: int) -> ProblemSpec:
         """The spec of a one-branch tree: branch ``branch`` alone (no decision model).
@@ -332,7 +344,7 @@ class TreeProblem:
         self.settings = settings or SolverSettings()
         n, n_br = spec.n_steps, spec.n_branches
         self.human = spec.has_human
-        self.decides = spec.kind == "crossing" and spec.decision is not None
+        self.decides = spec.decision is not None
         # An HV that does not react to the AV (track / stop policies, the behind order,
         # the non-interactive model) has a trajectory fixed by the parameters: it is an
         # expression, not a variable, which keeps the stages small for the QP solver.
@@ -607,15 +619,10 @@ class TreeProblem:
         spec = self.spec
         assert spec.decision is not None
         xi_a, v_a, xi_h, v_h = ca.vertsplit(state)
-        # The arguments of p_cross as in HumanAgent.crossing_probability.
-        crossing = p_cross(
-            -xi_a, v_a, -xi_h, spec.human_zone_m + spec.human_length_m - xi_h, v_h, spec.decision
+        crossing = p_cross_at(
+            xi_a, v_a, xi_h, v_h, spec.human_zone_m, spec.human_length_m, spec.decision
         )
-        index = {name: j for j, name in enumerate(spec.branches)}
-        out = ca.SX.zeros(spec.n_branches, 1)
-        out[index["cross"]] = crossing
-        out[index["stop"]] = 1 - crossing
-        return out
+        return ca.vertcat(*spec.conflict_kind.model_probabilities(spec.branches, crossing))
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         spec = self.spec
@@ -753,33 +760,12 @@ def order_constraint(
 ) -> Any:
     """The ``<= 0`` safety expression of one branch at one instant (``None``: none).
 
-    On floats or CasADi symbols (the NLP rows and the pruning rollouts use this one
-    definition). The merge's and the intersection's rows are disjunctions (``fmax`` /
-    ``fmin``): "the HV has not reached the conflict yet, or the AV is clear of it". Where
-    the HV's position is fixed by the parameters (it does not react to the AV), pass the
-    row's ``fixed_margin`` (the row is ``g + margin <= 0``): the disjunction is then
-    decided on the HV's side with ``if_else``, giving a row with the same feasible set
-    that is linear in the AV's position, so a linearisation never sees the flat piece.
+    The kind's rule (:meth:`~sumo_branch.kinds.safety.YieldRule.row`) on floats or CasADi
+    symbols (the NLP rows and the pruning rollouts use this one definition); pass the
+    row's ``fixed_margin`` where the HV's position is fixed by the parameters.
     """
-    if spec.kind == "traffic_light":
-        return xi_a + spec.stop_offset_m if branch == "red" else None
-    if spec.kind == "driver_type":
-        if order == AHEAD:
-            clear_of = xi_a - spec.ego_length_m - spec.d_safe_m
-            if fixed_margin is not None:
-                return if_else(xi_h + fixed_margin <= 0.0, xi_h, xi_h - clear_of)
-            return xi_h - fmax(0.0, clear_of)
-        return xi_a - fmax(0.0, xi_h - spec.human_length_m - spec.d_safe_m)
-    if order == AHEAD:
-        if fixed_margin is not None:
-            return if_else(
-                xi_h + fixed_margin <= 0.0, xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a
-            )
-        return fmin(xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a)
-    to_clear = spec.human_zone_m + spec.human_length_m - xi_h
-    if fixed_margin is not None:
-        return if_else(to_clear + fixed_margin <= 0.0, to_clear, xi_a)
-    return fmin(xi_a, to_clear)
+    rule = spec.rule(order, branch)
+    return None if rule is None else rule.row(xi_a, xi_h, fixed_margin)
 
 
 def terminal_constraint(
@@ -793,22 +779,16 @@ def terminal_constraint(
 ) -> Any:
     """Where the AV must wait before a line, it can still stop there after the horizon.
 
-    Red light: ``xi_A + v_A^2 / (2 b) <= -stop_offset``; intersection behind:
-    ``fmin(xi_A + v_A^2 / (2 b), Z_H + L_H - xi_H) <= 0`` (the HV has cleared, or the
-    AV can stop before the zone) with the comfortable braking ``b``. Without it the
-    cheapest plan reaches the line at speed at the end of the horizon and the next
-    cycle is infeasible. ``None`` where there is no such row; ``fixed_margin`` as in
-    :func:`order_constraint`.
+    The kind's rule on the AV's stopping point ``xi_A + v_A^2 / (2 b)`` with the
+    comfortable braking ``b`` (:meth:`~sumo_branch.kinds.safety.YieldRule.terminal_row`):
+    red light ``xi_A + v_A^2 / (2 b) <= -stop_offset``; intersection behind
+    ``fmin(xi_A + v_A^2 / (2 b), Z_H + L_H - xi_H) <= 0``. ``None`` where there is no
+    such row; ``fixed_margin`` as in :func:`order_constraint`.
     """
-    stopping_m = v_a * v_a / (2.0 * spec.comfort_brake_mps2)
-    if spec.kind == "traffic_light" and branch == "red":
-        return xi_a + stopping_m + spec.stop_offset_m
-    if spec.kind == "crossing" and order == BEHIND:
-        to_clear = spec.human_zone_m + spec.human_length_m - xi_h
-        if fixed_margin is not None:
-            return if_else(to_clear + fixed_margin <= 0.0, to_clear, xi_a + stopping_m)
-        return fmin(xi_a + stopping_m, to_clear)
-    return None
+    rule = spec.rule(order, branch)
+    if rule is None:
+        return None
+    return rule.terminal_row(xi_a, v_a, xi_h, spec.comfort_brake_mps2, fixed_margin)
 
 
 def _position(xi: Any, v: Any, u: Any, tau_s: float) -> Any:

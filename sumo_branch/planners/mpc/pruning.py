@@ -49,14 +49,13 @@ from typing import Any
 
 import numpy as np
 
+from ...kinds.safety import FREE_M
 from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
-from .problem import AHEAD, BEHIND, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
+from .problem import AHEAD, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
 
 #: Rounding allowance on top of the feasibility tolerance [m].
 _ROUNDING_M = 1e-9
-#: A position bound that does not bind [m].
-FREE_M = 1.0e4
 
 
 @dataclass(frozen=True)
@@ -282,38 +281,19 @@ def _position_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` on the AV's position implied by the safety rows [m].
 
-    The rows (see :func:`~.problem.order_constraint`) ``g + margin <= tol``, solved for
-    ``xi_A`` given the HV's positions ``xi_h`` (any shape; the bounds have its shape).
+    The kind's rule (:meth:`~sumo_branch.kinds.safety.YieldRule.av_bounds`) ``g + margin
+    <= tol``, solved for ``xi_A`` given the HV's positions ``xi_h`` (any shape; the
+    bounds have its shape).
     """
-    free_lower = np.full(xi_h.shape, -FREE_M)
-    free_upper = np.full(xi_h.shape, FREE_M)
-    if spec.kind == "traffic_light":
-        if branch == "red":
-            return free_lower, np.full(xi_h.shape, tol - margin - spec.stop_offset_m)
-        return free_lower, free_upper
-    if spec.kind == "driver_type":
-        if order == AHEAD:  # xi_H + margin - fmax(0, xi_A - L_A - d) <= tol
-            needed = xi_h + margin - tol + spec.ego_length_m + spec.d_safe_m
-            return np.where(xi_h + margin <= tol, -FREE_M, needed), free_upper
-        # xi_A + margin - fmax(0, xi_H - L_H - d) <= tol
-        upper = np.maximum(0.0, xi_h - spec.human_length_m - spec.d_safe_m) + tol - margin
-        return free_lower, upper
-    if order == AHEAD:  # fmin(xi_H, Z_A + L_A - xi_A) + margin <= tol
-        needed = spec.ego_zone_m + spec.ego_length_m + margin - tol
-        return np.where(xi_h + margin <= tol, -FREE_M, needed), free_upper
-    # fmin(xi_A, Z_H + L_H - xi_H) + margin <= tol
-    cleared = spec.human_zone_m + spec.human_length_m - xi_h + margin <= tol
-    return free_lower, np.where(cleared, FREE_M, tol - margin)
+    rule = spec.rule(order, branch)
+    if rule is None:
+        return np.full(xi_h.shape, -FREE_M), np.full(xi_h.shape, FREE_M)
+    return rule.av_bounds(xi_h, tol, margin)
 
 
 def _terminal_bound(
     spec: ProblemSpec, order: str, branch: str, xi_h: float, tol: float, margin: float
 ) -> float:
     """Upper bound on ``xi_A + v_A^2 / (2 b)`` from :func:`~.problem.terminal_constraint`."""
-    if spec.kind == "traffic_light" and branch == "red":
-        return tol - margin - spec.stop_offset_m
-    if spec.kind == "crossing" and order == BEHIND:
-        if spec.human_zone_m + spec.human_length_m - xi_h + margin <= tol:
-            return FREE_M
-        return tol - margin
-    return FREE_M
+    rule = spec.rule(order, branch)
+    return FREE_M if rule is None else rule.terminal_bound(xi_h, tol, margin)

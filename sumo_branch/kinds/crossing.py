@@ -1,0 +1,177 @@
+"""Crossing: inside a junction the HV crosses or stops, sampled from ``P_cross`` at ``s_br``.
+
+Safety (AV behind): ``fmin(xi_A, Z_H + L_H - xi_H) <= 0`` — "I am not in the zone, or the
+other has left it" — and the AV can still stop before the zone at the horizon's end;
+ahead: ``fmin(xi_H, Z_A + L_A - xi_A) <= 0``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from ..models.decision import DecisionParams, p_cross_at
+from ..models.humans import HumanPolicy, PolicyKind
+from ..schema import NonNegativeFloat, PositiveFloat, Probability, Settings, check_probabilities
+from .base import ConflictKind, PairGeometry, RouteConflict
+from .safety import AHEAD, Cleared, Vehicle, YieldRule
+
+if TYPE_CHECKING:
+    from ..planners.base import Observation
+    from ..scenario import Scenario, ScenarioFile
+    from ..sumo.geometry import RouteGeometry
+
+#: When the world tells the AV whether the HV crosses, after branching [s].
+REVEAL_AFTER_S = 0.6
+
+
+class CrossingDecision(Settings):
+    """Intersection: at ``s_br`` the HV crosses or stops, sampled from ``P_cross``.
+
+    Attributes:
+        v_cross_mps: reference speed of the ``cross`` policy (keeps its speed) [m/s].
+        stop_margin_m: the ``stop`` policy halts this far before the conflict zone [m].
+        a_per_s, b_per_s, w, accel_max_mps2, decel_max_mps2, v_limit_mps, v_eps_mps:
+            parameters of the decision model (:class:`DecisionParams`; assumptions, see
+            the README).
+        fixed_probabilities: the probabilities the ``--fixed-probabilities`` planner
+            variant assumes, ``{cross = .., stop = ..}``.
+        reveal_after_s: the world tells the AV the HV's choice this long after branching
+            [s] (the planner assumes ``planner.dt_obs_s``, by default this).
+    """
+
+    kind: Literal["crossing"]
+    v_cross_mps: PositiveFloat
+    stop_margin_m: NonNegativeFloat = 2.0
+    a_per_s: float = DecisionParams.a_per_s
+    b_per_s: float = DecisionParams.b_per_s
+    w: Probability = DecisionParams.w
+    accel_max_mps2: PositiveFloat = DecisionParams.accel_max_mps2
+    decel_max_mps2: PositiveFloat = DecisionParams.decel_max_mps2
+    v_limit_mps: PositiveFloat = DecisionParams.v_limit_mps
+    v_eps_mps: PositiveFloat = DecisionParams.v_eps_mps
+    fixed_probabilities: dict[str, Probability] = Field(
+        default_factory=lambda: {"cross": 0.5, "stop": 0.5}
+    )
+    reveal_after_s: NonNegativeFloat = REVEAL_AFTER_S
+
+    @model_validator(mode="after")
+    def _check(self) -> CrossingDecision:
+        if set(self.fixed_probabilities) != {"cross", "stop"}:
+            raise ValueError(
+                "fixed_probabilities must name exactly 'cross' and 'stop', got "
+                f"{sorted(self.fixed_probabilities)}"
+            )
+        check_probabilities(self.fixed_probabilities, "fixed_probabilities")
+        return self
+
+    def params(self) -> DecisionParams:
+        """The pure-model parameters."""
+        return DecisionParams(
+            a_per_s=self.a_per_s,
+            b_per_s=self.b_per_s,
+            w=self.w,
+            accel_max_mps2=self.accel_max_mps2,
+            decel_max_mps2=self.decel_max_mps2,
+            v_limit_mps=self.v_limit_mps,
+            v_eps_mps=self.v_eps_mps,
+        )
+
+
+def crossing_probability(
+    scenario: Scenario, xi_h: float, v_h: float, xi_a: float, v_a: float
+) -> float:
+    """``P_cross`` on the given states [m, m/s]; 1 once the AV has left the conflict zone."""
+    decision = scenario.settings.decision
+    ego_zone = scenario.ego_conflict.zone_length_m
+    if xi_a - scenario.settings.ego.length_m > ego_zone:
+        return 1.0
+    zone = scenario.human_conflict.zone_length_m  # type: ignore[union-attr]
+    length = scenario.settings.human.length_m  # type: ignore[union-attr]
+    return float(p_cross_at(xi_a, v_a, xi_h, v_h, zone, length, decision.params()))  # type: ignore[union-attr]
+
+
+class CrossingKind(ConflictKind):
+    """Crossing zones inside a junction (see the module docstring)."""
+
+    name = "crossing"
+    decision = CrossingDecision
+
+    def route_conflict(self, geometry: RouteGeometry, settings: ScenarioFile) -> RouteConflict:
+        """The junction's internal lane, widened by ``planner.zone_margin_m`` on each side."""
+        margin = settings.planner.zone_margin_m
+        zone = geometry.junction_exit_m - geometry.junction_entry_m + 2.0 * margin
+        return RouteConflict(geometry.junction_entry_m - margin, zone, geometry.length_m)
+
+    def human_policies(self, decision: Any) -> tuple[HumanPolicy, ...]:
+        """``cross`` (keep the crossing speed) and ``stop`` (before the zone)."""
+        return (
+            HumanPolicy("cross", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps),
+            HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=-decision.stop_margin_m),
+        )
+
+    def rule(self, geometry: PairGeometry, order: str, branch: str | None) -> YieldRule:
+        """The yielder stays out of its zone until the other has left its own."""
+        if order == AHEAD:
+            ego_zone = Cleared(geometry.ego_zone_m, geometry.ego_length_m)
+            return YieldRule(Vehicle.HV, clearance=ego_zone)
+        return YieldRule(
+            Vehicle.AV,
+            clearance=Cleared(geometry.human_zone_m, geometry.human_length_m),
+            terminal=True,
+        )
+
+    def prior_probabilities(
+        self, decision: Any, branches: tuple[str, ...], fixed: bool
+    ) -> np.ndarray | None:
+        """The fixed probabilities with ``--fixed-probabilities``, else the model's."""
+        if not fixed:
+            return None
+        return np.array([decision.fixed_probabilities[b] for b in branches])
+
+    def decision_model(self, decision: Any) -> DecisionParams:
+        """The crossing-probability model."""
+        return decision.params()
+
+    def model_probabilities(self, branches: tuple[str, ...], p_cross: Any) -> list[Any]:
+        """``P_cross`` for ``cross``, ``1 - P_cross`` for ``stop``."""
+        return [p_cross if b == "cross" else 1 - p_cross for b in branches]
+
+    def crossing_probability(
+        self, scenario: Scenario, xi_h: float, v_h: float, xi_a: float, v_a: float
+    ) -> float:
+        """See :func:`crossing_probability`."""
+        return crossing_probability(scenario, xi_h, v_h, xi_a, v_a)
+
+    def decide(
+        self, scenario: Scenario, u_decision: float, states: tuple[float, float, float, float]
+    ) -> tuple[str, float | None]:
+        """Cross with probability ``P_cross`` on the actual states at ``s_br``."""
+        probability = crossing_probability(scenario, *states)
+        return ("cross" if u_decision < probability else "stop"), probability
+
+    def resumed_policy(self, decision: Any) -> HumanPolicy:
+        """A stopped HV goes on at the crossing speed once the AV has cleared."""
+        return HumanPolicy("go", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps)
+
+    def idm_acceleration(
+        self, idm: Any, observation: Observation, yielding: bool
+    ) -> tuple[float, bool]:
+        """Go when the HV has cleared, waits, or arrives later by a margin; else stop."""
+        ego, human = observation.ego, observation.human
+        scenario = idm.scenario
+        zone_ego = scenario.ego_conflict.zone_length_m
+        if human is None or ego.xi_m >= 0.0:
+            return idm.idm(ego.v_mps), False
+        zone_human = scenario.human_conflict.zone_length_m
+        human_length = scenario.settings.human.length_m
+        cleared = human.xi_m - human_length > zone_human
+        waiting = human.xi_m < 0.0 and human.v_mps < 0.3 and observation.branch == "stop"
+        t_clear = idm.time_to(zone_ego + idm.length - ego.xi_m, ego.v_mps)
+        t_human = idm.time_to(-human.xi_m, human.v_mps) if human.xi_m < 0.0 else 0.0
+        go = cleared or waiting or t_clear + idm.params.gap_time_s < t_human
+        if go:
+            return idm.idm(ego.v_mps), False
+        return idm.stop_at(ego.v_mps, ego.xi_m, -0.5), True

@@ -1,0 +1,132 @@
+"""Traffic light: red with probability ``p_red``, revealed when the AV reaches ``s_br``.
+
+Safety, red branch: ``xi_A + stop_offset <= 0`` (stop before the line), and the AV can
+still stop there at the horizon's end; green: none.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from ..schema import NonNegativeFloat, PositiveFloat, Probability, ScenarioError, Settings
+from .base import ConflictKind, PairGeometry, RouteConflict
+from .safety import NO_ORDER, Vehicle, YieldRule
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from ..agents import TrafficLightAgent
+    from ..planners.base import Observation
+    from ..scenario import Scenario, ScenarioFile
+    from ..sumo.geometry import RouteGeometry
+
+#: The tree's branches: the light's colour at ``s_br``.
+LIGHT_BRANCHES = ("green", "red")
+
+
+class TrafficLightDecision(Settings):
+    """Traffic light: red with probability ``p_red``, revealed to the AV at its ``s_br``.
+
+    Attributes:
+        tls_id: id of the traffic light in the network.
+        p_red: probability that the light is red when the AV reaches ``s_br``.
+        s_br_m: path length along the AV's route at which it sees the light [m].
+        red_duration_s: a red light turns green this long after it was revealed [s].
+        assumed_p_red: the red probability the planners assume (``None``: ``p_red``);
+            the paper's Branch MPC assumes 0.5 whatever the true probability.
+    """
+
+    kind: Literal["traffic_light"]
+    tls_id: str = "light"
+    p_red: Probability
+    s_br_m: NonNegativeFloat
+    red_duration_s: PositiveFloat = 10.0
+    assumed_p_red: Probability | None = None
+
+
+class LightKind(ConflictKind):
+    """A signal on the AV's route (see the module docstring)."""
+
+    name = "traffic_light"
+    decision = TrafficLightDecision
+    needs_human = False
+    orders = (NO_ORDER,)
+    branches_at_ego = True
+
+    def route_conflict(self, geometry: RouteGeometry, settings: ScenarioFile) -> RouteConflict:
+        """The stop line: where the route enters the junction."""
+        return RouteConflict(geometry.junction_entry_m, 0.0, geometry.length_m)
+
+    def check(self, path: Path, settings: ScenarioFile, ego_conflict: RouteConflict) -> None:
+        """``s_br`` lies between the AV's departure and the stop line."""
+        decision = settings.decision
+        if not settings.ego.depart_pos_m < decision.s_br_m < ego_conflict.s_conflict_m:  # type: ignore[union-attr]
+            raise ScenarioError(
+                path,
+                "decision.s_br_m",
+                f"{decision.s_br_m:g} m must lie after the AV's departure "  # type: ignore[union-attr]
+                f"({settings.ego.depart_pos_m:g} m) and before the stop line at "
+                f"{ego_conflict.s_conflict_m:.1f} m",
+            )
+
+    def branch_names(self, scenario: Scenario) -> tuple[str, ...]:
+        """``green``, ``red``."""
+        return LIGHT_BRANCHES
+
+    def rule(self, geometry: PairGeometry, order: str, branch: str | None) -> YieldRule | None:
+        """Red: stop ``stop_offset`` before the line; green: free."""
+        if branch != "red":
+            return None
+        return YieldRule(Vehicle.AV, behind_m=geometry.stop_offset_m, terminal=True)
+
+    def gap_m(self, geometry: PairGeometry, xi_a: float, xi_h: float) -> None:
+        """No other vehicle: no gap (a red-light violation is counted on its own)."""
+        return None
+
+    def prior_probabilities(
+        self, decision: Any, branches: tuple[str, ...], fixed: bool
+    ) -> np.ndarray:
+        """``[1 - p, p]`` with the assumed (else the true) red probability ``p``."""
+        p_red = float(decision.p_red if decision.assumed_p_red is None else decision.assumed_p_red)
+        return np.array([1.0 - p_red, p_red])
+
+    def nominal_branch(self, branches: tuple[str, ...], probability: np.ndarray) -> int:
+        """Green, whatever the probabilities."""
+        return branches.index("green")
+
+    def reveal_after_s(self, decision: Any) -> float:
+        """The colour is seen at ``s_br``, without delay."""
+        return 0.0
+
+    def observation_window_s(self, scenario: Scenario) -> float:
+        """No window: the AV sees the colour itself."""
+        return 0.0
+
+    def realised_branch(self, observation: Observation, name: str | None) -> str | None:
+        """A red light that has turned green, or one the AV is past, is green."""
+        if observation.branch is not None and observation.light_red is False:
+            name = "green"  # a red light that has turned green
+        if observation.ego.xi_m >= 0.0 and name is not None:
+            name = "green"  # past the line: the light no longer constrains
+        return name
+
+    def predetermined_branch(self, decision: Any, u_decision: float) -> str:
+        """The colour the draw fixes."""
+        return "red" if u_decision < decision.p_red else "green"
+
+    def light_agent(self, scenario: Scenario, u_decision: float) -> TrafficLightAgent:
+        """The uncertain light the world drives."""
+        from ..agents import TrafficLightAgent
+
+        return TrafficLightAgent(scenario, u_decision)
+
+    def idm_acceleration(
+        self, idm: Any, observation: Observation, yielding: bool
+    ) -> tuple[float, bool]:
+        """Stop before the line while red, else cruise."""
+        ego = observation.ego
+        if observation.light_red and ego.xi_m < 0.0:
+            return idm.stop_at(ego.v_mps, ego.xi_m, -0.5), True
+        return idm.idm(ego.v_mps), False

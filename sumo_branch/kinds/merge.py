@@ -1,0 +1,125 @@
+"""Merge: the HV becomes a fast / keep / slow driver at ``s_br``; one lane after the merge.
+
+Safety (AV behind): ``xi_A <= fmax(0, xi_H - L_H - d_safe)``; ahead: the roles swapped.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from ..models.humans import HumanPolicy, PolicyKind
+from ..schema import NonNegativeFloat, PositiveFloat, Probability, Settings, check_probabilities
+from .base import ConflictKind, PairGeometry, RouteConflict
+from .safety import AHEAD, Behind, Vehicle, YieldRule
+
+if TYPE_CHECKING:
+    from ..planners.base import Observation
+    from ..scenario import Scenario, ScenarioFile
+    from ..sumo.geometry import RouteGeometry
+
+#: When the world tells the AV the HV's policy, after branching (paper's ``dt_obs``) [s].
+REVEAL_AFTER_S = 0.6
+
+
+class DriverTypeOption(Settings):
+    """One merge driver type: a vehicle-following policy with its reference speed."""
+
+    name: str = Field(min_length=1)
+    v_ref_mps: PositiveFloat
+    probability: Probability
+
+
+class DriverTypeDecision(Settings):
+    """Merge: at ``s_br`` the HV becomes a fast / keep / slow driver.
+
+    Attributes:
+        types: the driver types and their probabilities.
+        reveal_after_s: the world tells the AV the type this long after branching [s]
+            (the planner assumes ``planner.dt_obs_s``, by default this).
+    """
+
+    kind: Literal["driver_type"]
+    types: list[DriverTypeOption] = Field(min_length=1)
+    reveal_after_s: NonNegativeFloat = REVEAL_AFTER_S
+
+    @model_validator(mode="after")
+    def _check(self) -> DriverTypeDecision:
+        check_probabilities({t.name: t.probability for t in self.types}, "types")
+        return self
+
+
+def pick_by_probability(names: list[str], probabilities: list[float], u: float) -> str:
+    """Inverse-CDF choice: the name whose cumulative probability interval holds ``u``."""
+    cumulative = 0.0
+    for name, probability in zip(names, probabilities, strict=True):
+        cumulative += probability
+        if u < cumulative:
+            return name
+    return names[-1]
+
+
+class MergeKind(ConflictKind):
+    """Merge onto a shared lane (see the module docstring)."""
+
+    name = "driver_type"
+    decision = DriverTypeDecision
+
+    def route_conflict(self, geometry: RouteGeometry, settings: ScenarioFile) -> RouteConflict:
+        """The merge point: where the route leaves the junction onto the shared lane."""
+        return RouteConflict(geometry.junction_exit_m, 0.0, geometry.length_m)
+
+    def human_policies(self, decision: Any) -> tuple[HumanPolicy, ...]:
+        """One vehicle-following policy per driver type."""
+        return tuple(
+            HumanPolicy(t.name, PolicyKind.FOLLOW, v_ref_mps=t.v_ref_mps) for t in decision.types
+        )
+
+    def rule(self, geometry: PairGeometry, order: str, branch: str | None) -> YieldRule:
+        """The follower keeps ``d_safe`` behind the leader's rear once past the merge point."""
+        if order == AHEAD:
+            return YieldRule(Vehicle.HV, clearance=Behind(geometry.ego_length_m, geometry.d_safe_m))
+        return YieldRule(Vehicle.AV, clearance=Behind(geometry.human_length_m, geometry.d_safe_m))
+
+    def prior_probabilities(
+        self, decision: Any, branches: tuple[str, ...], fixed: bool
+    ) -> np.ndarray:
+        """The driver types' probabilities."""
+        by_name = {t.name: t.probability for t in decision.types}
+        return np.array([by_name[b] for b in branches])
+
+    def predetermined_branch(self, decision: Any, u_decision: float) -> str:
+        """The driver type is fixed by the draw alone."""
+        return pick_by_probability(
+            [t.name for t in decision.types], [t.probability for t in decision.types], u_decision
+        )
+
+    def decide(
+        self, scenario: Scenario, u_decision: float, states: tuple[float, float, float, float]
+    ) -> tuple[str, float | None]:
+        """The drawn driver type."""
+        return self.predetermined_branch(scenario.settings.decision, u_decision), None
+
+    def idm_acceleration(
+        self, idm: Any, observation: Observation, yielding: bool
+    ) -> tuple[float, bool]:
+        """Yield (follow the HV) unless the AV reaches the merge point first with a margin."""
+        ego, human = observation.ego, observation.human
+        if human is None or ego.xi_m > human.xi_m + 2.0 * idm.length:
+            return idm.idm(ego.v_mps), False
+        if not yielding:
+            t_ego = idm.time_to(-ego.xi_m, ego.v_mps)
+            t_human = idm.time_to(-human.xi_m, human.v_mps)
+            ahead_now = ego.xi_m > human.xi_m
+            yielding = not (ahead_now or t_ego + idm.params.gap_time_s < t_human)
+        if yielding:
+            human_length = idm.scenario.settings.human.length_m
+            gap = human.xi_m - human_length - ego.xi_m
+            u = idm.idm(ego.v_mps, gap, human.v_mps)
+            # Side by side on separate lanes the projected gap is near zero; there is room
+            # to open it comfortably while the merge point is far.
+            far_m = ego.v_mps**2 / (2.0 * idm.b_comf) + idm.params.standstill_m
+            return (max(u, -idm.b_comf) if -ego.xi_m > far_m else u), True
+        return idm.idm(ego.v_mps), False
