@@ -25,7 +25,8 @@ from .kinds import PairGeometry
 from .metrics import crossed_on_red, first_time_reaching, percentiles_ms
 from .models.cost import stage_cost
 from .models.vehicle import no_reverse
-from .planners.base import Observation, Plan, Planner, VehicleState, make_planner
+from .planners.base import Observation, Plan, Planner, VehicleState
+from .planners.registry import make_planner
 from .scenario import Scenario
 from .sumo.routes import EGO_ID, HUMAN_ID, ControlledVehicle, write_route_file
 from .sumo.session import SumoRun, SumoSession

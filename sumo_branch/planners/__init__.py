@@ -9,10 +9,8 @@ from .base import (
     Planner,
     Trajectory,
     VehicleState,
-    make_planner,
-    planner_names,
-    register_planner,
 )
+from .registry import make_planner, planner_names, register_planner
 
 __all__ = [
     "BranchPlan",

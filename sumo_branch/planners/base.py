@@ -1,15 +1,11 @@
-"""The planner interface: ``Observation -> Plan``, and the registry of planners by name."""
+"""The planner interface: ``Observation -> Plan`` (the registry is :mod:`.registry`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from ..scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -152,48 +148,3 @@ class Planner(Protocol):
     def plan(self, observation: Observation) -> Plan:
         """Plan one cycle."""
         ...
-
-
-PlannerFactory = Callable[["Scenario"], Planner]
-_REGISTRY: dict[str, PlannerFactory] = {}
-
-
-def register_planner(name: str, description: str) -> Callable[[PlannerFactory], PlannerFactory]:
-    """Register a planner factory under ``name`` (``--planner NAME``)."""
-
-    def decorate(factory: PlannerFactory) -> PlannerFactory:
-        if name in _REGISTRY:
-            raise ValueError(f"planner '{name}' registered twice")
-        _REGISTRY[name] = factory
-        _DESCRIPTIONS[name] = description
-        return factory
-
-    return decorate
-
-
-_DESCRIPTIONS: dict[str, str] = {}
-
-
-def planner_names() -> dict[str, str]:
-    """Registered planners and their one-line descriptions."""
-    _load_builtin()
-    return dict(_DESCRIPTIONS)
-
-
-def make_planner(name: str, scenario: Scenario) -> Planner:
-    """Build the planner ``name`` for a scenario.
-
-    Raises:
-        KeyError: unknown name (the message lists the known ones).
-    """
-    _load_builtin()
-    if name not in _REGISTRY:
-        known = ", ".join(sorted(_REGISTRY))
-        raise KeyError(f"unknown planner '{name}' (known: {known})")
-    return _REGISTRY[name](scenario)
-
-
-def _load_builtin() -> None:
-    # Importing the modules registers their planners.
-    from . import idm  # noqa: F401
-    from .mpc import variants  # noqa: F401

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 
 from ..scenario import Scenario
-from .base import Observation, Plan, register_planner
+from .base import Observation, Plan
 
 
 @dataclass(frozen=True)
@@ -98,8 +98,3 @@ def _time_to(distance_m: float, v_mps: float) -> float:
     if distance_m <= 0.0:
         return 0.0
     return distance_m / v_mps if v_mps > 0.1 else math.inf
-
-
-@register_planner("idm", "IDM car following with a yield rule at the conflict (non-MPC baseline)")
-def _make_idm(scenario: Scenario) -> IdmPlanner:
-    return IdmPlanner(scenario)

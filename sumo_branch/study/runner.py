@@ -29,7 +29,9 @@ from typing import Any, TextIO
 
 from .backends import make_backend
 from .plan import EpisodeSpec, plan_study, run_order
+from .records import episode_path, read_record, write_atomic
 from .studyfile import Study, StudyError
+from .tables import load_study
 
 #: Version of ``OUT/study.json``.
 STUDY_FORMAT = 1
@@ -86,28 +88,6 @@ class StudyRun:
                 "to run them"
             )
         return "\n".join(lines)
-
-
-def episode_path(out_dir: Path, episode_id: str) -> Path:
-    """Where an episode's record is stored."""
-    return out_dir / "episodes" / f"{episode_id}.json"
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    temporary.write_text(text, encoding="utf-8")
-    os.replace(temporary, path)
-
-
-def read_record(path: Path) -> dict[str, Any] | None:
-    """An episode record, ``None`` when unreadable (then it is run again)."""
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return record if isinstance(record, dict) and "spec" in record else None
 
 
 def status_of(specs: Iterable[EpisodeSpec], out_dir: Path) -> dict[str, str]:
@@ -202,8 +182,6 @@ def run_study(
             bar.close()
     outcome.remaining = sum(1 for state in status_of(specs, out_dir).values() if state != "done")
     if export:
-        from .tables import load_study
-
         load_study(out_dir).export()
     if outcome.interrupted:
         raise StudyInterrupted(outcome)

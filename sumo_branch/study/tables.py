@@ -24,7 +24,7 @@ from typing import Any
 import pandas as pd
 
 from .plan import EpisodeSpec
-from .runner import episode_path, read_record
+from .records import episode_path, read_record
 from .studyfile import StudyError
 
 #: Columns measured on the wall clock: kept in the tables, left out when comparing runs.
