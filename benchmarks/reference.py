@@ -32,7 +32,9 @@ from sumo_branch.models.decision import p_cross_at
 from sumo_branch.models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from sumo_branch.models.vehicle import step
 from sumo_branch.planners.base import Observation
-from sumo_branch.planners.mpc.planner import Cycle, TreeMpcConfig, TreeMpcPlanner
+from sumo_branch.planners.mpc.cycle import CombinationRecord, Cycle, Solved
+from sumo_branch.planners.mpc.parameters import CycleParameters
+from sumo_branch.planners.mpc.planner import TreeMpcConfig, TreeMpcPlanner
 from sumo_branch.planners.mpc.problem import (
     AHEAD,
     SAFETY_MARGIN_M,
@@ -81,7 +83,7 @@ class PaperProblem:
         orders: the combination.
     """
 
-    def __init__(self, spec: ProblemSpec, values: Mapping[str, Any], orders: Orders) -> None:
+    def __init__(self, spec: ProblemSpec, values: CycleParameters, orders: Orders) -> None:
         self.spec = spec
         self.orders = orders
         n, n_br, dt = spec.n_steps, spec.n_branches, spec.dt_s
@@ -93,23 +95,23 @@ class PaperProblem:
         self.VA = opti.variable(n + 1, n_br)
         self.XH = opti.variable(n + 1, n_br) if human else None
         self.VH = opti.variable(n + 1, n_br) if human else None
-        x0_a = np.asarray(values["x0_a"], dtype=float).ravel()
-        tied = np.asarray(values["tied"], dtype=float) > 0.5
-        anchor = int(np.argmax(values["anchor"]))
-        relax = np.asarray(values["relax"], dtype=float).ravel() > 0.5
-        hv_before = np.asarray(values["hv_before"], dtype=float) > 0.5
-        u_prev, v_ref = float(values["u_prev"]), float(values["v_ref"])
+        x0_a = np.asarray(values.x0_a, dtype=float).ravel()
+        tied = np.asarray(values.tied, dtype=float) > 0.5
+        anchor = int(np.argmax(values.anchor))
+        relax = np.asarray(values.relax, dtype=float).ravel() > 0.5
+        hv_before = np.asarray(values.hv_before, dtype=float) > 0.5
+        u_prev, v_ref = float(values.u_prev), float(values.v_ref)
         opti.subject_to(self.XA[0, :] == x0_a[0])
         opti.subject_to(self.VA[0, :] == x0_a[1])
         opti.subject_to(opti.bounded(-spec.brake_max_mps2, ca.vec(self.U), spec.accel_max_mps2))
         opti.subject_to(opti.bounded(0.0, ca.vec(self.VA[1:, :]), spec.v_max_mps))
         if human:
-            x0_h = np.asarray(values["x0_h"], dtype=float).ravel()
+            x0_h = np.asarray(values.x0_h, dtype=float).ravel()
             opti.subject_to(self.XH[0, :] == x0_h[0])
             opti.subject_to(self.VH[0, :] == x0_h[1])
-            before = HumanPolicy("before", PolicyKind.TRACK, float(values["v_ref_before"]))
-            v_ref_h = np.asarray(values["v_ref_h"], dtype=float).ravel()
-            xi_stop = np.asarray(values["xi_stop_h"], dtype=float).ravel()
+            before = HumanPolicy("before", PolicyKind.TRACK, float(values.v_ref_before))
+            v_ref_h = np.asarray(values.v_ref_h, dtype=float).ravel()
+            xi_stop = np.asarray(values.xi_stop_h, dtype=float).ravel()
         self.uh = [[None] * n_br for _ in range(n)]
         costs = []
         for j in range(n_br):
@@ -151,14 +153,14 @@ class PaperProblem:
         self.weights = weights
         opti.minimize(self.cost)
 
-    def _weights(self, values: Mapping[str, Any], anchor: int) -> list[Any]:
+    def _weights(self, values: CycleParameters, anchor: int) -> list[Any]:
         """The branch probabilities: fixed, or ``[P_cross, 1 - P_cross]`` at branching."""
         spec = self.spec
-        fixed = [float(p) for p in np.asarray(values["p_fixed"], dtype=float).ravel()]
-        if float(values["from_model"]) < 0.5:
+        fixed = [float(p) for p in np.asarray(values.p_fixed, dtype=float).ravel()]
+        if float(values.from_model) < 0.5:
             return fixed
         assert spec.decision is not None and self.XH is not None and self.VH is not None
-        k = int(np.argmax(values["branch_onehot"]))
+        k = int(np.argmax(values.branch_onehot))
         xa, va = self.XA[k, anchor], self.VA[k, anchor]
         xh, vh = self.XH[k, anchor], self.VH[k, anchor]
         crossing = p_cross_at(xa, va, xh, vh, spec.human_zone_m, spec.human_length_m, spec.decision)
@@ -190,7 +192,7 @@ class PaperProblem:
             self.opti.subject_to(row + SAFETY_MARGIN_M <= 0)
 
     # -- solving ------------------------------------------------------------------------
-    def initial_guess(self, u: np.ndarray, values: Mapping[str, Any]) -> None:
+    def initial_guess(self, u: np.ndarray, values: CycleParameters) -> None:
         """Set the initial point: inputs ``u`` and the states they lead to."""
         xa, va, xh, vh, u_applied = _rollout(self.spec, values, self.orders, u)
         self.opti.set_initial(self.U, u_applied)
@@ -280,22 +282,22 @@ def _paper_row(spec: ProblemSpec, order: str, branch: str, xa: Any, xh: Any) -> 
 
 
 def _rollout(
-    spec: ProblemSpec, values: Mapping[str, Any], orders: Orders, u: np.ndarray
+    spec: ProblemSpec, values: CycleParameters, orders: Orders, u: np.ndarray
 ) -> tuple[np.ndarray, ...]:
     """States of inputs ``u`` (clipped to the speed bounds), on floats."""
     n, n_br, dt = spec.n_steps, spec.n_branches, spec.dt_s
     xa, va = np.zeros((n + 1, n_br)), np.zeros((n + 1, n_br))
     xh, vh = np.zeros((n + 1, n_br)), np.zeros((n + 1, n_br))
     applied = np.array(u, dtype=float, copy=True)
-    x0_a = np.asarray(values["x0_a"], dtype=float).ravel()
+    x0_a = np.asarray(values.x0_a, dtype=float).ravel()
     xa[0], va[0] = x0_a
-    hv_before = np.asarray(values["hv_before"], dtype=float) > 0.5
+    hv_before = np.asarray(values.hv_before, dtype=float) > 0.5
     if spec.has_human:
-        x0_h = np.asarray(values["x0_h"], dtype=float).ravel()
+        x0_h = np.asarray(values.x0_h, dtype=float).ravel()
         xh[0], vh[0] = x0_h
-        before = HumanPolicy("before", PolicyKind.TRACK, float(values["v_ref_before"]))
-        v_ref_h = np.asarray(values["v_ref_h"], dtype=float).ravel()
-        xi_stop = np.asarray(values["xi_stop_h"], dtype=float).ravel()
+        before = HumanPolicy("before", PolicyKind.TRACK, float(values.v_ref_before))
+        v_ref_h = np.asarray(values.v_ref_h, dtype=float).ravel()
+        xi_stop = np.asarray(values.xi_stop_h, dtype=float).ravel()
     for j in range(n_br):
         for k in range(n):
             applied[k, j] = min(
@@ -360,8 +362,8 @@ class ReferencePlanner(TreeMpcPlanner):
 
     def _solve_all(
         self, observation: Observation, cycle: Cycle
-    ) -> tuple[tuple[Orders, NlpResult, Prediction] | None, list[dict[str, Any]]]:
-        best: tuple[Orders, NlpResult, Prediction] | None = None
+    ) -> tuple[Solved | None, list[CombinationRecord]]:
+        best: Solved | None = None
         tried = []
         self.last_solutions = {}
         for orders in cycle.combinations:
@@ -371,22 +373,22 @@ class ReferencePlanner(TreeMpcPlanner):
             solution = problem.solve(self.options)
             elapsed = (time.perf_counter() - start) * 1e3
             tried.append(
-                {
-                    "orders": list(orders),
-                    "status": solution.status,
-                    "cost": solution.cost if solution.success else None,
-                    "iterations": solution.iterations,
-                    "attempts": 1,
-                    "solve_ms": elapsed,
-                    "method": "opti-ipopt",
-                }
+                CombinationRecord(
+                    orders,
+                    solution.status,
+                    solution.cost if solution.success else None,
+                    solution.iterations,
+                    1,
+                    elapsed,
+                    "opti-ipopt",
+                )
             )
             if not solution.success or solution.prediction is None:
                 self._solutions.pop(orders, None)
                 continue
             self._solutions[orders] = (observation.t_s, solution.u)
             self.last_solutions[orders] = solution.u
-            if best is None or solution.cost < best[1].f:
+            if best is None or solution.cost < best.result.f:
                 result = NlpResult(
                     solution.status,
                     True,
@@ -398,7 +400,7 @@ class ReferencePlanner(TreeMpcPlanner):
                     elapsed,
                     "opti",
                 )
-                best = (orders, result, solution.prediction)
+                best = Solved(orders, result, solution.prediction)
         return best, tried
 
     def _reference_guess(

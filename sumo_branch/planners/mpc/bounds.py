@@ -36,7 +36,7 @@ already solved cannot win and is not solved.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from typing import Any
 
 import casadi as ca
@@ -45,6 +45,7 @@ import numpy as np
 from ...models.decision import ct_stop
 from ...models.sym import sigmoid
 from ...tree import ScenarioTree
+from .parameters import CycleParameters
 from .problem import AHEAD, SAFETY_MARGIN_M, Orders, ProblemSpec
 from .pruning import FREE_M, OrderRelaxations
 
@@ -128,7 +129,7 @@ class CombinationBounds:
     Args:
         spec: the tree problem's spec.
         tree: the cycle's scenario tree.
-        values: the cycle's named parameter values.
+        values: the cycle's parameter values.
         relaxations: the cycle's branch relaxations.
     """
 
@@ -136,7 +137,7 @@ class CombinationBounds:
         self,
         spec: ProblemSpec,
         tree: ScenarioTree,
-        values: Mapping[str, Any],
+        values: CycleParameters,
         relaxations: OrderRelaxations,
     ) -> None:
         self.spec = spec
@@ -154,7 +155,7 @@ class CombinationBounds:
         """
         spec, tree = self.spec, self._tree
         n, n_br, dt = spec.n_steps, spec.n_branches, spec.dt_s
-        x0_a = np.asarray(self._values["x0_a"], dtype=float).ravel()
+        x0_a = np.asarray(self._values.x0_a, dtype=float).ravel()
         x_free = x0_a[0] + x0_a[1] * dt * np.arange(1, n + 1)  # zero-input positions
         # independent inputs: the anchor's input at every step, an untied branch's own
         index = np.empty((n, n_br), dtype=int)
@@ -197,27 +198,22 @@ class CombinationBounds:
 
     @functools.cached_property
     def _cases(self) -> list[_Quadratic]:
-        x0_a = np.asarray(self._values["x0_a"], dtype=float).ravel()
+        x0_a = np.asarray(self._values.x0_a, dtype=float).ravel()
         return [
             self._quadratic(weights, x0_a[1], self._values)
             for weights in self._weight_cases(self._tree, self._values)
         ]
 
     # -- set-up -------------------------------------------------------------------------
-    def _weight_cases(self, tree: ScenarioTree, values: Mapping[str, Any]) -> list[np.ndarray]:
+    def _weight_cases(self, tree: ScenarioTree, values: CycleParameters) -> list[np.ndarray]:
         """The branch weights to bound with: fixed, or both ends of ``P_cross``'s range."""
         if not tree.from_model:
             return [np.asarray(tree.probability, dtype=float)]
         low, high = self._crossing_range(tree, values)
-        cross = self.spec.branches.index("cross")
-        cases = []
-        for p in (low, high):
-            weights = np.full(self.spec.n_branches, 1.0 - p)
-            weights[cross] = p
-            cases.append(weights)
-        return cases
+        kind, branches = self.spec.conflict_kind, self.spec.branches
+        return [np.array(kind.model_probabilities(branches, p), dtype=float) for p in (low, high)]
 
-    def _crossing_range(self, tree: ScenarioTree, values: Mapping[str, Any]) -> tuple[float, float]:
+    def _crossing_range(self, tree: ScenarioTree, values: CycleParameters) -> tuple[float, float]:
         """``P_cross`` bounds given the HV's state at the branching step.
 
         ``P_cross = w s(a CT_cross) + (1 - w) s(b CT_stop)``: ``CT_stop`` depends only on
@@ -231,18 +227,18 @@ class CombinationBounds:
         stop = float(sigmoid(decision.b_per_s * ct_stop(-hv.xi[k], hv.v[k], decision)))
         return (1.0 - decision.w) * stop, decision.w + (1.0 - decision.w) * stop
 
-    def _quadratic(self, weights: np.ndarray, v0: float, values: Mapping[str, Any]) -> _Quadratic:
+    def _quadratic(self, weights: np.ndarray, v0: float, values: CycleParameters) -> _Quadratic:
         """``sum_j P_j J_j`` as a quadratic over ``z`` (the branches' costs scattered)."""
         spec = self.spec
         cost = spec.weights
         hessian_u, g_v, g_j = _branch_quadratic(
             spec.n_steps, spec.dt_s, cost.q_v, cost.r_u, cost.r_j
         )
-        gradient_u = (v0 - float(values["v_ref"])) * g_v + float(values["u_prev"]) * g_j
+        gradient_u = (v0 - float(values.v_ref)) * g_v + float(values.u_prev) * g_j
         dt = spec.dt_s
-        u_prev = float(values["u_prev"])
+        u_prev = float(values.u_prev)
         constant_u = dt * (
-            cost.q_v * spec.n_steps * (v0 - float(values["v_ref"])) ** 2
+            cost.q_v * spec.n_steps * (v0 - float(values.v_ref)) ** 2
             + cost.r_j * (u_prev / dt) ** 2
         )
         hessian = np.zeros((self.n_z, self.n_z))

@@ -68,6 +68,8 @@ from ...tree import (
 )
 from ..base import BranchPlan, Observation, Plan, Trajectory
 from .bounds import CombinationBounds
+from .cycle import CombinationRecord, Cycle, Solved, SolverRoute
+from .parameters import CycleParameters
 from .problem import (
     AHEAD,
     BEHIND,
@@ -107,25 +109,6 @@ class TreeMpcConfig:
     tie_all: bool = False
     prescient: bool = False
     contingency_weight: float | None = None
-
-
-@dataclass(frozen=True)
-class Cycle:
-    """The data of one planning cycle shared by every order combination.
-
-    Attributes:
-        tree: the cycle's scenario tree.
-        values: the named parameter values of the tree problems.
-        combinations: the order combinations that matter this cycle.
-        human_present: the HV is observed.
-        p: the packed parameter vector.
-    """
-
-    tree: ScenarioTree
-    values: dict[str, Any]
-    combinations: list[Orders]
-    human_present: bool
-    p: ca.DM
 
 
 class TreeMpcPlanner:
@@ -229,8 +212,7 @@ class TreeMpcPlanner:
         if best is not None and self.kind.branches_at_ego and cycle.tree.phase is Phase.BEFORE:
             # The light branches when the AV reaches s_br, which depends on the plan:
             # re-solve once if the plan moves the branching step.
-            orders, _result, prediction = best
-            k_plan = self._light_step(prediction.xi_a[:, cycle.tree.anchor])
+            k_plan = self._light_step(best.prediction.xi_a[:, cycle.tree.anchor])
             if k_plan != cycle.tree.k_branch:
                 moved = self._cycle(observation, k_plan)
                 again, tried_again = self._solve_all(observation, moved)
@@ -242,17 +224,16 @@ class TreeMpcPlanner:
             "phase": cycle.tree.phase.value,
             "k_branch": cycle.tree.k_branch,
             "k_known": cycle.tree.k_known,
-            "combinations": tried,
-            "iterations": int(sum(c["iterations"] for c in tried)),
+            "combinations": [c.to_dict() for c in tried],
+            "iterations": int(sum(c.iterations for c in tried)),
         }
         if best is None:
-            statuses = Counter(c["status"] for c in tried)
+            statuses = Counter(c.status for c in tried)
             reason = statuses.most_common(1)[0][0] if statuses else "no combination solved"
             return self._fallback(observation, reason, start, info)
-        orders, result, prediction = best
-        info["orders"] = list(orders)
-        info["p_model"] = [float(p) for p in prediction.p_model]
-        return self._to_plan(observation, cycle, orders, result, prediction, start, info)
+        info["orders"] = list(best.orders)
+        info["p_model"] = [float(p) for p in best.prediction.p_model]
+        return self._to_plan(observation, cycle, best, start, info)
 
     # -- for analysis and benchmarks ----------------------------------------------------
     def warm_solutions(self) -> dict[Orders, tuple[float, np.ndarray]]:
@@ -280,7 +261,7 @@ class TreeMpcPlanner:
 
     def _solve_all(
         self, observation: Observation, cycle: Cycle
-    ) -> tuple[tuple[Orders, NlpResult, Prediction] | None, list[dict[str, Any]]]:
+    ) -> tuple[Solved | None, list[CombinationRecord]]:
         """Solve the combinations that can win; keep the cheapest feasible one.
 
         A combination is not solved when it is provably infeasible or when a lower bound
@@ -291,8 +272,8 @@ class TreeMpcPlanner:
         is solved as the realised branch's one-branch problem and expanded to the whole
         tree by a rollout.
         """
-        best: tuple[Orders, NlpResult, Prediction] | None = None
-        entries: dict[Orders, dict[str, Any]] = {}
+        best: Solved | None = None
+        entries: dict[Orders, CombinationRecord] = {}
         relaxations = OrderRelaxations(
             self.spec, cycle.values, self.solver_settings.feasibility_tol
         )
@@ -302,7 +283,7 @@ class TreeMpcPlanner:
             if reason is None:
                 contenders.append(orders)
                 continue
-            entries[orders] = _entry(orders, f"pruned: {reason}", None, 0, 0, 0.0, "none")
+            entries[orders] = CombinationRecord(orders, f"pruned: {reason}")
             self._warm.pop(orders, None)
         bound = CombinationBounds(self.spec, cycle.tree, cycle.values, relaxations)
         queue = list(contenders)
@@ -314,15 +295,17 @@ class TreeMpcPlanner:
         every = self.solver_settings.rescue_every_combination
         unsolved: list[Orders] = []
         for orders in queue:
-            if best is not None and bound.exceeds(orders, best[1].f):
-                status = f"bounded: {bound.value(orders):.6g} >= {best[1].f:.6g}"
-                entries[orders] = _entry(orders, status, None, 0, 0, 0.0, "none")
+            if best is not None and bound.exceeds(orders, best.result.f):
+                status = f"bounded: {bound.value(orders):.6g} >= {best.result.f:.6g}"
+                entries[orders] = CombinationRecord(orders, status)
                 continue
             if orders == self._best_orders:
-                methods = "sqp+ipopt"
-            else:  # without an incumbent from last cycle, the long SQP tries too
-                methods = SQP if self._best_orders is None else SQP_QUICK
-            best, solved = self._try(orders, observation, cycle, best, entries, methods)
+                route = SolverRoute.SQP_THEN_IPOPT
+            elif self._best_orders is None:  # no incumbent from last cycle: long SQP too
+                route = SolverRoute.SQP
+            else:
+                route = SolverRoute.SQP_QUICK
+            best, solved = self._try(orders, observation, cycle, best, entries, route)
             if not solved:
                 unsolved.append(orders)
         # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
@@ -337,17 +320,17 @@ class TreeMpcPlanner:
             for orders in unsolved:
                 if orders == self._best_orders:
                     continue  # it had its Ipopt attempt
-                if best is not None and bound.exceeds(orders, best[1].f):
+                if best is not None and bound.exceeds(orders, best.result.f):
                     continue
                 first = entries[orders]
-                best, _ = self._try(orders, observation, cycle, best, entries, IPOPT)
-                entries[orders] = _merged(first, entries[orders])
+                best, _ = self._try(orders, observation, cycle, best, entries, SolverRoute.IPOPT)
+                entries[orders] = first.then(entries[orders])
         for orders in unsolved:
-            if entries[orders]["cost"] is None:
+            if entries[orders].cost is None:
                 self._warm.pop(orders, None)
                 self._failed.add(orders)
                 self._costs.pop(orders, None)
-        self._best_orders = None if best is None else best[0]
+        self._best_orders = None if best is None else best.orders
         return best, [entries[orders] for orders in cycle.combinations]
 
     def _try(
@@ -355,16 +338,16 @@ class TreeMpcPlanner:
         orders: Orders,
         observation: Observation,
         cycle: Cycle,
-        best: tuple[Orders, NlpResult, Prediction] | None,
-        entries: dict[Orders, dict[str, Any]],
-        methods: str,
-    ) -> tuple[tuple[Orders, NlpResult, Prediction] | None, bool]:
+        best: Solved | None,
+        entries: dict[Orders, CombinationRecord],
+        route: SolverRoute,
+    ) -> tuple[Solved | None, bool]:
         """Solve one combination and record it: the cycle's best so far, and if it solved.
 
         A failure's bookkeeping (warm start dropped) is left to the caller, which may
         still try Ipopt from that warm start.
         """
-        result, prediction, entry = self._solve_combination(orders, observation, cycle, methods)
+        result, prediction, entry = self._solve_combination(orders, observation, cycle, route)
         entries[orders] = entry
         if result is None or not result.success:
             return best, False
@@ -372,8 +355,8 @@ class TreeMpcPlanner:
         self._failed.discard(orders)
         self._warm[orders] = (observation.t_s, prediction.u)
         self._costs[orders] = float(result.f)
-        if best is None or result.f < best[1].f:
-            return (orders, result, prediction), True
+        if best is None or result.f < best.result.f:
+            return Solved(orders, result, prediction), True
         return best, True
 
     def _last_cost(self, orders: Orders) -> float:
@@ -381,12 +364,13 @@ class TreeMpcPlanner:
         return self._costs.get(orders, float("inf"))
 
     def _solve_combination(
-        self, orders: Orders, observation: Observation, cycle: Cycle, methods: str = "sqp+ipopt"
-    ) -> tuple[NlpResult | None, Prediction | None, dict[str, Any]]:
-        """Solve one combination (see :meth:`_attempts`); its result, prediction and entry.
-
-        ``methods``: ``sqp+ipopt`` (SQP, then the Ipopt rescue), ``sqp``, ``sqp_quick``
-        (short SQP tries only) or ``ipopt`` (see :meth:`_attempts`).
+        self,
+        orders: Orders,
+        observation: Observation,
+        cycle: Cycle,
+        route: SolverRoute = SolverRoute.SQP_THEN_IPOPT,
+    ) -> tuple[NlpResult | None, Prediction | None, CombinationRecord]:
+        """Solve one combination (see :meth:`_attempts`); its result, prediction and record.
 
         Once the branch is known the realised branch's one-branch problem is solved and
         its inputs applied in every branch of the tree (the others are tied to it).
@@ -397,12 +381,12 @@ class TreeMpcPlanner:
         else:
             problem = self._reduced(orders, realised)
             p, column = (
-                ca.DM(problem.pack_parameters(_single_values(cycle.values, realised))),
+                ca.DM(problem.pack_parameters(cycle.values.single(realised))),
                 realised,
             )
         guesses = list(self._guesses(orders, observation.t_s, cycle.tree.k_known))
         plan = self._attempts(
-            orders, guesses, cycle.tree.from_model, whole_tree=column is None, methods=methods
+            orders, guesses, cycle.tree.from_model, whole_tree=column is None, route=route
         )
         result: NlpResult | None = None
         attempts, iterations, elapsed = 0, 0, 0.0
@@ -426,7 +410,7 @@ class TreeMpcPlanner:
         assert result is not None
         if result.method == IPOPT and not result.success:
             self._ipopt_failed.add(orders)
-        entry = _entry(
+        entry = CombinationRecord(
             orders,
             result.status,
             float(result.f) if result.success else None,
@@ -452,14 +436,14 @@ class TreeMpcPlanner:
         guesses: list[np.ndarray],
         from_model: bool,
         whole_tree: bool,
-        methods: str = "sqp+ipopt",
+        route: SolverRoute = SolverRoute.SQP_THEN_IPOPT,
     ) -> list[tuple[str, np.ndarray]]:
         """The (solver, guess) pairs to try in turn until one solves.
 
         SQP from every guess, a short try from all but the last, then Ipopt (the robust
-        route) from the first (``methods``: ``sqp+ipopt``; ``sqp``: no Ipopt;
-        ``sqp_quick``: only short SQP tries on the whole tree; ``ipopt``: only Ipopt from
-        the first). On the whole tree (the expensive problems), a combination
+        route) from the first (:class:`~.cycle.SolverRoute`: ``SQP_THEN_IPOPT``; ``SQP``:
+        no Ipopt; ``SQP_QUICK``: only short SQP tries on the whole tree; ``IPOPT``: only
+        Ipopt from the first). On the whole tree (the expensive problems), a combination
         that failed last cycle gets only one short SQP try, and Ipopt not two cycles in a
         row once even Ipopt could not solve it (such combinations rarely solve the next
         cycle either; SQP still tries every cycle); the one-branch problems are cheap and
@@ -472,15 +456,15 @@ class TreeMpcPlanner:
             return [(IPOPT, w) for w in guesses]
         if from_model:
             return [(IPOPT, w) for w in guesses[:2]]
-        if methods == IPOPT:
+        if route is SolverRoute.IPOPT:
             return [(IPOPT, guesses[0])]
         if whole_tree and orders in self._failed:  # a short try: it rarely solves now
             attempts = [(SQP_QUICK, guesses[0])]
-        elif methods == SQP_QUICK and whole_tree:
+        elif route is SolverRoute.SQP_QUICK and whole_tree:
             attempts = [(SQP_QUICK, w) for w in guesses]
         else:
             attempts = [(SQP_QUICK, w) for w in guesses[:-1]] + [(SQP, guesses[-1])]
-        if methods in (SQP, SQP_QUICK):
+        if route in (SolverRoute.SQP, SolverRoute.SQP_QUICK):
             return attempts
         if whole_tree and orders in self._ipopt_failed:
             self._ipopt_failed.discard(orders)
@@ -635,9 +619,7 @@ class TreeMpcPlanner:
 
     def _light_step(self, xi_a: np.ndarray) -> int:
         """The AV's branching step on predicted positions ``xi_a`` (it sees the light)."""
-        decision = self.scenario.settings.decision
-        xi_br = decision.s_br_m - self.scenario.ego_conflict.s_conflict_m  # type: ignore[union-attr]
-        return branching_step(xi_a, xi_br)
+        return branching_step(xi_a, self.kind.xi_branch_ego(self.scenario))
 
     def _previous_av_positions(self, observation: Observation) -> np.ndarray:
         """The AV's positions on this cycle's grid from the last plan, else constant speed."""
@@ -716,13 +698,13 @@ class TreeMpcPlanner:
     # -- parameters and combinations --------------------------------------------------
     def _values(
         self, observation: Observation, tree: ScenarioTree, human_present: bool
-    ) -> dict[str, Any]:
+    ) -> CycleParameters:
         ego = observation.ego
         settings = self.scenario.settings
         relax = (~tree.active).astype(float)
         if not human_present:
             relax[:] = 1.0
-        values: dict[str, Any] = {
+        common = {
             "x0_a": [ego.xi_m, ego.v_mps],
             "u_prev": observation.ego_u_prev_mps2,
             "v_ref": settings.ego.v_ref_mps,
@@ -734,15 +716,18 @@ class TreeMpcPlanner:
             "from_model": float(tree.from_model),
             "branch_onehot": tree.onehot_branch_state(),
         }
-        if self.spec.has_human:
-            human = observation.human
-            values["x0_h"] = list(_ABSENT_HV) if human is None else [human.xi_m, human.v_mps]
-            policies = self.scenario.human_policies
-            values["v_ref_h"] = [p.v_ref_mps for p in policies]
-            values["xi_stop_h"] = [p.xi_stop_m for p in policies]
-            assert settings.human is not None
-            values["v_ref_before"] = settings.human.v_ref_before_mps
-        return values
+        if not self.spec.has_human:
+            return CycleParameters(**common)
+        human = observation.human
+        policies = self.scenario.human_policies
+        assert settings.human is not None
+        return CycleParameters(
+            **common,
+            x0_h=list(_ABSENT_HV) if human is None else [human.xi_m, human.v_mps],
+            v_ref_h=[p.v_ref_mps for p in policies],
+            xi_stop_h=[p.xi_stop_m for p in policies],
+            v_ref_before=settings.human.v_ref_before_mps,
+        )
 
     def _combinations(self, tree: ScenarioTree, human_present: bool) -> list[Orders]:
         """The order combinations worth solving this cycle.
@@ -766,12 +751,11 @@ class TreeMpcPlanner:
         self,
         observation: Observation,
         cycle: Cycle,
-        orders: Orders,
-        result: NlpResult,
-        prediction: Prediction,
+        best: Solved,
         start: float,
         info: dict[str, Any],
     ) -> Plan:
+        orders, prediction = best.orders, best.prediction
         n = self.spec.n_steps
         t = observation.t_s + self.dt_s * np.arange(n + 1)
         branches = []
@@ -789,7 +773,7 @@ class TreeMpcPlanner:
             u0_mps2=float(prediction.u[0, cycle.tree.anchor]),
             status="ok",
             solve_ms=(time.perf_counter() - start) * 1e3,
-            cost=float(result.f),
+            cost=float(best.result.f),
             branches=tuple(branches),
             fallback=False,
             info=info,
@@ -845,48 +829,3 @@ def _shifted(branch: BranchPlan, shift: int) -> BranchPlan:
     av = cut(branch.av)
     assert av is not None
     return BranchPlan(branch.policy, branch.probability, branch.order, av, cut(branch.hv))
-
-
-def _merged(first: dict[str, Any], then: dict[str, Any]) -> dict[str, Any]:
-    """A combination's entry after a second round of attempts (totals of both)."""
-    return {
-        **then,
-        "iterations": first["iterations"] + then["iterations"],
-        "attempts": first["attempts"] + then["attempts"],
-        "solve_ms": first["solve_ms"] + then["solve_ms"],
-    }
-
-
-def _entry(
-    orders: Orders,
-    status: str,
-    cost: float | None,
-    iterations: int,
-    attempts: int,
-    solve_ms: float,
-    method: str,
-) -> dict[str, Any]:
-    """One combination's line in ``Plan.info["combinations"]``."""
-    return {
-        "orders": list(orders),
-        "status": status,
-        "cost": cost,
-        "iterations": iterations,
-        "attempts": attempts,
-        "solve_ms": solve_ms,
-        "method": method,
-    }
-
-
-def _single_values(values: dict[str, Any], branch: int) -> dict[str, Any]:
-    """The parameter values of the one-branch problem of ``branch`` (see ``_solve_all``)."""
-    out = dict(values)
-    for name in ("hv_before", "tied"):
-        out[name] = np.asarray(values[name], dtype=float)[:, [branch]]
-    out["tied"] = np.zeros_like(out["tied"])
-    out["anchor"] = [1.0]
-    out["from_model"] = 0.0
-    for name in ("relax", "p_fixed", "v_ref_h", "xi_stop_h"):
-        if name in values:
-            out[name] = [float(np.asarray(values[name], dtype=float).ravel()[branch])]
-    return out

@@ -28,7 +28,9 @@ safety constraints ``g + margin <= 0`` (``margin`` = 1 cm, above the solvers'
 tolerances), imposed at every SUMO step inside each prediction step (exact positions of
 the constant-input step, so the executed trajectory is checked where the simulator
 samples it; with ``dt = 2 step`` that is the midpoint and the end of each step), relaxed
-by ``relax[j]`` (inactive branch or no HV) through ``- relax * 1e4``:
+by ``relax[j]`` (inactive branch or no HV) through ``- relax * 1e4``. The rows are the
+conflict kind's declarative rule (:mod:`sumo_branch.kinds.safety`), rendered on the
+symbols:
 
 - merge behind: ``xi_A <= fmax(0, xi_H - L_H - d_safe)``;
 - merge ahead:  ``xi_H <= fmax(0, xi_A - L_A - d_safe)``;
@@ -45,9 +47,8 @@ Objective ``sum_j P_j sum_k stage_cost(v[k, j], u[k, j], u[k-1, j])`` (paper eq.
 the branching step.
 
 Built once per ``(spec, orders)`` and process (:func:`tree_problem`) and shared by the
-planners; parameters (changed every cycle without rebuilding): ``x0_a``, ``x0_h``, ``u_prev``,
-``v_ref``, ``hv_before``, ``tied``, ``anchor``, ``relax``, ``p_fixed``, ``from_model``,
-``branch_onehot``, ``v_ref_h``, ``xi_stop_h``, ``v_ref_before``. Two solvers per problem,
+planners; the parameters (changed every cycle without rebuilding) are the blocks of
+:class:`~.parameters.CycleParameters`, in the order of its ``layout``. Two solvers per problem,
 made on first use (:mod:`.solver`): SQP with a Gauss-Newton Hessian and HPIPM (the stage
 order above is its OCP structure), and Ipopt.
 """
@@ -71,6 +72,7 @@ from ...models.decision import DecisionParams, p_cross_at
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
 from ...scenario import Scenario
+from .parameters import CycleParameters
 from .solver import (
     IPOPT,
     SQP,
@@ -342,6 +344,29 @@ class TreeProblem:
         self.spec = spec
         self.orders = tuple(orders)
         self.settings = settings or SolverSettings()
+        self._size_stages()
+        p, pvec = self._declare_parameters()
+        self._policy_before, self._policy_after = self._policies(p)
+        stages = self._build_stages(p)
+        weight, p_model = self._weights(p, stages.final)
+        objective = ca.dot(weight, stages.branch_cost) + stages.tie_reg
+        self._assemble(stages, pvec, objective)
+        self._hessian = self._gauss_newton_hessian(stages, pvec, weight)
+        report = [*stages.traj.report(), weight, stages.branch_cost, p_model]
+        # one output (split in NumPy): a single conversion per call
+        self._report_shapes = [(r.shape[0], r.shape[1]) for r in report]
+        x = self.nlp["x"]
+        self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
+        self._constraints = ca.Function("constraints", [x, pvec], [self.nlp["g"]])
+        self._rollout = self._build_rollout(p, pvec)
+        index = np.arange(self.n_x).reshape(spec.n_steps, self.stage_size)
+        self._w_index = index[:, : spec.n_branches]
+        self._solvers: dict[str, ca.Function] = {}
+
+    # -- the construction, step by step ---------------------------------------------
+    def _size_stages(self) -> None:
+        """Which HV states are variables, and the sizes of the stages."""
+        spec = self.spec
         n, n_br = spec.n_steps, spec.n_branches
         self.human = spec.has_human
         self.decides = spec.decision is not None
@@ -354,72 +379,67 @@ class TreeProblem:
         self.n_state = sum(self._branch_sizes) + (4 if self.decides else 0)
         self.stage_size = n_br + self.n_state
         self.n_x = n * self.stage_size
+
+    def _declare_parameters(self) -> tuple[dict[str, ca.SX], ca.SX]:
+        """The parameter blocks (:meth:`CycleParameters.layout`) and their vector."""
         self.params = _Blocks("p_")
         p = {
             name: self.params.add(name, rows, cols)
-            for name, rows, cols in (
-                ("x0_a", 2, 1),
-                ("x0_h", 2, 1),
-                ("u_prev", 1, 1),
-                ("v_ref", 1, 1),
-                ("hv_before", n, n_br),
-                ("tied", n, n_br),
-                ("anchor", n_br, 1),
-                ("relax", n_br, 1),
-                ("p_fixed", n_br, 1),
-                ("from_model", 1, 1),
-                ("branch_onehot", n + 1, 1),
-                ("v_ref_h", n_br, 1),
-                ("xi_stop_h", n_br, 1),
-                ("v_ref_before", 1, 1),
-            )
+            for name, rows, cols in CycleParameters.layout(self.spec.n_steps, self.spec.n_branches)
         }
-        pvec = self.params.vector()
-        self._policy_before, self._policy_after = self._policies(p)
+        return p, self.params.vector()
 
-        # -- the NLP, stage by stage ----------------------------------------------------
-        stage_vars: list[ca.SX] = []
-        equality: list[bool] = []
-        rows: list[Any] = []
-        ng: list[int] = []
-        costs: list[Any] = [0] * n_br
-        tie_reg: Any = 0
-        traj = _Trajectories(n, n_br)
+    def _build_stages(self, p: Mapping[str, ca.SX]) -> _Stages:
+        """The NLP stage by stage: variables, dynamics rows, safety rows, stage costs."""
+        n, n_br = self.spec.n_steps, self.spec.n_branches
+        stages = _Stages(costs=[0] * n_br, traj=_Trajectories(n, n_br))
         state = self._initial_state(p)
-        traj.store(0, state)
+        stages.traj.store(0, state)
         for k in range(n):
             w = ca.SX.sym(f"W_{k}", n_br)
             u, uh, following, stage_costs, tie = self._transition(k, state, w, p, clip=False)
             x_next = ca.SX.sym(f"X_{k + 1}", self.n_state)
-            stage_vars += [w, x_next]
+            stages.variables += [w, x_next]
             gap = x_next - following.vector(self.hv_variables)
             path = self._path_constraints(k, state, u, uh, p)
-            rows += [*ca.vertsplit(gap), *path]
-            equality += [True] * self.n_state + [False] * len(path)
-            ng.append(len(path))
+            stages.rows += [*ca.vertsplit(gap), *path]
+            stages.equality += [True] * self.n_state + [False] * len(path)
+            stages.ng.append(len(path))
             for j in range(n_br):
-                costs[j] += stage_costs[j]
-            tie_reg += tie
-            traj.store_inputs(k, u, uh)
+                stages.costs[j] += stage_costs[j]
+            stages.tie_reg += tie
+            stages.traj.store_inputs(k, u, uh)
             state = self._unpack(x_next, following)
-            traj.store(k + 1, state)
-        terminal = self._terminal_constraints(state, p)
-        rows += terminal
-        equality += [False] * len(terminal)
-        ng.append(len(terminal))
+            stages.traj.store(k + 1, state)
+        stages.terminal = self._terminal_constraints(state, p)
+        stages.rows += stages.terminal
+        stages.equality += [False] * len(stages.terminal)
+        stages.ng.append(len(stages.terminal))
+        stages.branch_cost = ca.vertcat(*stages.costs)
+        stages.final = state
+        return stages
 
-        branch_cost = ca.vertcat(*costs)
-        p_model = self._model_probabilities(ca.vertcat(*state.hold)) if self.decides else None
+    def _weights(self, p: Mapping[str, ca.SX], final: _State) -> tuple[Any, Any]:
+        """The branches' cost weights and the decision model's probabilities.
+
+        ``P_j = from_model P_model_j + (1 - from_model) p_fixed_j``; ``P_model`` of the
+        held state at the branching step where the kind has a decision model, else
+        ``p_fixed``.
+        """
+        p_model = self._model_probabilities(ca.vertcat(*final.hold)) if self.decides else None
         if p_model is None:
             p_model = p["p_fixed"]
         weight = p["from_model"] * p_model + (1 - p["from_model"]) * p["p_fixed"]
-        objective = ca.dot(weight, branch_cost) + tie_reg
+        return weight, p_model
 
-        x = ca.vertcat(*stage_vars)
-        g = ca.vertcat(*rows)
+    def _assemble(self, stages: _Stages, pvec: ca.SX, objective: Any) -> None:
+        """The ``nlpsol`` problem, its bounds and its OCP structure."""
+        n, n_br = self.spec.n_steps, self.spec.n_branches
+        x = ca.vertcat(*stages.variables)
+        g = ca.vertcat(*stages.rows)
         self.nlp = {"x": x, "p": pvec, "f": objective, "g": g}
-        self.equality = np.array(equality, dtype=bool)
-        self.n_g = len(rows)
+        self.equality = np.array(stages.equality, dtype=bool)
+        self.n_g = len(stages.rows)
         self.lbg = np.where(self.equality, 0.0, -np.inf)
         self.ubg = np.zeros(self.n_g)
         self.lbx, self.ubx = self._variable_bounds()
@@ -429,36 +449,32 @@ class TreeProblem:
         self.structure = (
             [0] + [self.n_state] * n,
             [n_br] * n + [0],
-            ng,
+            stages.ng,
         )
-        # Gauss-Newton Hessian: the stage costs' Hessian at the current weights (the
-        # dynamics and the safety rows are piecewise linear in the variables).
+
+    def _gauss_newton_hessian(self, stages: _Stages, pvec: ca.SX, weight: Any) -> ca.Function:
+        """The stage costs' Hessian at the current weights, plus the terminal rows' curvature.
+
+        The dynamics and the safety rows are piecewise linear in the variables; the
+        terminal rows are convex (multipliers of ``<= 0`` rows are >= 0).
+        """
+        x = self.nlp["x"]
         lam_f = ca.SX.sym("lam_f")
         lam_g = ca.SX.sym("lam_g", self.n_g)
-        hessian = ca.hessian(tie_reg, x)[0]
-        for j in range(n_br):
-            hessian += weight[j] * ca.hessian(costs[j], x)[0]
+        hessian = ca.hessian(stages.tie_reg, x)[0]
+        for j in range(self.spec.n_branches):
+            hessian += weight[j] * ca.hessian(stages.costs[j], x)[0]
         hessian = lam_f * hessian
-        # plus the convex terminal rows' curvature (multipliers of ``<= 0`` rows are >= 0)
+        terminal = stages.terminal
         for i, row in enumerate(terminal):
             hessian += ca.fmax(lam_g[self.n_g - len(terminal) + i], 0) * ca.hessian(row, x)[0]
-        self._hessian = ca.Function(
+        return ca.Function(
             "gn_hessian",
             [x, pvec, lam_f, lam_g],
             [hessian],
             ["x", "p", "lam_f", "lam_g"],
             ["hess_gamma_x_x"],
         )
-        report = [traj.u, traj.xa, traj.va, traj.xh, traj.vh, traj.uh, weight, branch_cost]
-        report.append(p_model)
-        # one output (split in NumPy): a single conversion per call
-        self._report_shapes = [(r.shape[0], r.shape[1]) for r in report]
-        self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
-        self._constraints = ca.Function("constraints", [x, pvec], [g])
-        self._rollout = self._build_rollout(p, pvec)
-        index = np.arange(self.n_x).reshape(n, self.stage_size)
-        self._w_index = index[:, :n_br]
-        self._solvers: dict[str, ca.Function] = {}
 
     # -- pieces of the problem --------------------------------------------------------
     def _initial_state(self, p: Mapping[str, ca.SX]) -> _State:
@@ -653,9 +669,9 @@ class TreeProblem:
         return ca.Function("rollout", [w_all, pvec], [ca.vertcat(*blocks)])
 
     # -- use --------------------------------------------------------------------------
-    def pack_parameters(self, values: Mapping[str, Any]) -> np.ndarray:
-        """The flat parameter vector from named blocks (see the module docstring)."""
-        return self.params.pack(values)
+    def pack_parameters(self, values: CycleParameters) -> np.ndarray:
+        """The flat parameter vector of a cycle's values (see the module docstring)."""
+        return self.params.pack(values.blocks())
 
     def rollout(self, w: np.ndarray, p: Any) -> ca.DM:
         """A primal guess: the states that the free inputs ``w`` (``(N, J)``) produce."""
@@ -726,6 +742,22 @@ class TreeProblem:
         return np.asarray(x).ravel()[self._w_index]
 
 
+@dataclass
+class _Stages:
+    """What the stage-by-stage construction collects (see ``TreeProblem._build_stages``)."""
+
+    costs: list[Any]
+    traj: _Trajectories
+    variables: list[ca.SX] = field(default_factory=list)
+    rows: list[Any] = field(default_factory=list)
+    equality: list[bool] = field(default_factory=list)
+    ng: list[int] = field(default_factory=list)
+    tie_reg: Any = 0
+    terminal: list[Any] = field(default_factory=list)
+    branch_cost: Any = None
+    final: Any = None
+
+
 class _Trajectories:
     """Collects the symbolic trajectories of every branch while the NLP is built."""
 
@@ -748,6 +780,10 @@ class _Trajectories:
         for j in range(len(u)):
             self.u[k, j] = u[j]
             self.uh[k, j] = uh[j]
+
+    def report(self) -> list[ca.SX]:
+        """``u, xi_a, v_a, xi_h, v_h, u_h`` (the order of :class:`Prediction`)."""
+        return [self.u, self.xa, self.va, self.xh, self.vh, self.uh]
 
 
 def order_constraint(

@@ -43,15 +43,14 @@ infeasibility test is a rollout.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from ...kinds.safety import FREE_M
 from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
+from .parameters import CycleParameters
 from .problem import AHEAD, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
 
 #: Rounding allowance on top of the feasibility tolerance [m].
@@ -98,23 +97,23 @@ class OrderRelaxations:
 
     Args:
         spec: the tree problem's spec.
-        values: the cycle's named parameter values (as packed into the NLP).
+        values: the cycle's parameter values (as packed into the NLP).
         feasibility_tol: violations up to this are accepted as feasible [m].
     """
 
-    def __init__(self, spec: ProblemSpec, values: Mapping[str, Any], feasibility_tol: float):
+    def __init__(self, spec: ProblemSpec, values: CycleParameters, feasibility_tol: float):
         self.spec = spec
         self.tolerance = feasibility_tol + _ROUNDING_M
         n = spec.n_steps
-        self._relax = np.broadcast_to(np.asarray(values["relax"], dtype=float), (spec.n_branches,))
-        x0_a = np.asarray(values["x0_a"], dtype=float).ravel()
+        self._relax = np.broadcast_to(np.asarray(values.relax, dtype=float), (spec.n_branches,))
+        x0_a = np.asarray(values.x0_a, dtype=float).ravel()
         self.greedy = _av_profile(spec, x0_a[0], x0_a[1], accelerate=True)
         self.braking = _av_profile(spec, x0_a[0], x0_a[1], accelerate=False)
         self._taus = spec.dt_s * np.arange(1, spec.substeps + 1) / spec.substeps
         self._greedy_at = self.greedy.positions(self._taus)
         self._braking_at = self.braking.positions(self._taus)
         self._hv_before = np.broadcast_to(
-            np.asarray(values["hv_before"], dtype=float), (n, spec.n_branches)
+            np.asarray(values.hv_before, dtype=float), (n, spec.n_branches)
         )
         self._values = values
         self._cache: dict[tuple[int, str], Relaxation] = {}
@@ -215,10 +214,10 @@ class OrderRelaxations:
         values = self._values
         assert spec.driver is not None
         n, dt = spec.n_steps, spec.dt_s
-        x0_h = np.asarray(values["x0_h"], dtype=float).ravel()
-        before = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=float(values["v_ref_before"]))
-        v_ref = np.broadcast_to(np.asarray(values["v_ref_h"], dtype=float), (spec.n_branches,))
-        xi_stop = np.broadcast_to(np.asarray(values["xi_stop_h"], dtype=float), (spec.n_branches,))
+        x0_h = np.asarray(values.x0_h, dtype=float).ravel()
+        before = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=float(values.v_ref_before))
+        v_ref = np.broadcast_to(np.asarray(values.v_ref_h, dtype=float), (spec.n_branches,))
+        xi_stop = np.broadcast_to(np.asarray(values.xi_stop_h, dtype=float), (spec.n_branches,))
         kind = spec.policy_kinds[j]
         assert kind is not None
         after = HumanPolicy(spec.branches[j], kind, float(v_ref[j]), float(xi_stop[j]))
