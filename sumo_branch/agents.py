@@ -143,7 +143,7 @@ class TrafficLightAgent:
             raise ValueError(f"scenario {scenario.name} has no uncertain traffic light")
         self.decision = decision
         self.is_red = scenario.conflict_kind.predetermined_branch(decision, u_decision) == "red"
-        self.xi_br_m = decision.s_br_m - scenario.ego_conflict.s_conflict_m
+        self.xi_br_m = scenario.conflict_kind.xi_branch_ego(scenario)
         self.event: BranchEvent | None = None
 
     @property

@@ -172,6 +172,11 @@ class ConflictKind:
         planner = scenario.settings.planner.dt_obs_s
         return self.reveal_after_s(scenario.settings.decision) if planner is None else planner
 
+    def xi_branch_ego(self, scenario: Scenario) -> float:
+        """Where the AV's tree branches, ``s_br - s_conflict`` on its route [m]
+        (kinds with ``branches_at_ego``)."""
+        raise NotImplementedError(f"a '{self.name}' conflict branches at the HV")
+
     def realised_branch(self, observation: Observation, name: str | None) -> str | None:
         """The branch the planner takes as known, given the observed (or oracle) one."""
         return name

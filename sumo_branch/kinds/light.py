@@ -104,6 +104,10 @@ class LightKind(ConflictKind):
         """No window: the AV sees the colour itself."""
         return 0.0
 
+    def xi_branch_ego(self, scenario: Scenario) -> float:
+        """The AV sees the light at ``decision.s_br_m``."""
+        return scenario.settings.decision.s_br_m - scenario.ego_conflict.s_conflict_m  # type: ignore[union-attr]
+
     def realised_branch(self, observation: Observation, name: str | None) -> str | None:
         """A red light that has turned green, or one the AV is past, is green."""
         if observation.branch is not None and observation.light_red is False:

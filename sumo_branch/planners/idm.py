@@ -2,7 +2,8 @@
 
 Not an optimiser — it returns a :class:`Plan` with no branches. The AV follows the
 Intelligent Driver Model (Treiber et al. 2000) towards its cruise speed, with a virtual
-leader standing in for what it must respect:
+leader standing in for what it must respect — each conflict kind's yield rule
+(:meth:`~sumo_branch.kinds.base.ConflictKind.idm_acceleration`):
 
 - traffic light: a standing obstacle at the stop line while the light is red (the
   light is only seen from ``s_br`` on);
