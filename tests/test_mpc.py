@@ -17,7 +17,7 @@ import pytest
 
 from benchmarks.reference import PaperProblem
 from sumo_branch.models.vehicle import step
-from sumo_branch.planners.base import Observation, Plan, VehicleState, make_planner, planner_names
+from sumo_branch.planners import Observation, Plan, VehicleState, make_planner, planner_names
 from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
 from sumo_branch.scenario import Scenario, load_scenario
 from tests.plan_checks import TOL, check_plan, safety_margin

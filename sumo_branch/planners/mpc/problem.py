@@ -28,7 +28,9 @@ safety constraints ``g + margin <= 0`` (``margin`` = 1 cm, above the solvers'
 tolerances), imposed at every SUMO step inside each prediction step (exact positions of
 the constant-input step, so the executed trajectory is checked where the simulator
 samples it; with ``dt = 2 step`` that is the midpoint and the end of each step), relaxed
-by ``relax[j]`` (inactive branch or no HV) through ``- relax * 1e4``:
+by ``relax[j]`` (inactive branch or no HV) through ``- relax * 1e4``. The rows are the
+conflict kind's declarative rule (:mod:`sumo_branch.kinds.safety`), rendered on the
+symbols:
 
 - merge behind: ``xi_A <= fmax(0, xi_H - L_H - d_safe)``;
 - merge ahead:  ``xi_H <= fmax(0, xi_A - L_A - d_safe)``;
@@ -45,9 +47,8 @@ Objective ``sum_j P_j sum_k stage_cost(v[k, j], u[k, j], u[k-1, j])`` (paper eq.
 the branching step.
 
 Built once per ``(spec, orders)`` and process (:func:`tree_problem`) and shared by the
-planners; parameters (changed every cycle without rebuilding): ``x0_a``, ``x0_h``, ``u_prev``,
-``v_ref``, ``hv_before``, ``tied``, ``anchor``, ``relax``, ``p_fixed``, ``from_model``,
-``branch_onehot``, ``v_ref_h``, ``xi_stop_h``, ``v_ref_before``. Two solvers per problem,
+planners; the parameters (changed every cycle without rebuilding) are the blocks of
+:class:`~.parameters.CycleParameters`, in the order of its ``layout``. Two solvers per problem,
 made on first use (:mod:`.solver`): SQP with a Gauss-Newton Hessian and HPIPM (the stage
 order above is its OCP structure), and Ipopt.
 """
@@ -63,12 +64,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ...kinds import ConflictKind, PairGeometry, YieldRule, conflict_kind
+from ...kinds.light import LIGHT_BRANCHES
+from ...kinds.safety import AHEAD, BEHIND, NO_ORDER
 from ...models.cost import CostWeights, stage_cost
-from ...models.decision import DecisionParams, p_cross
+from ...models.decision import DecisionParams, p_cross_at
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, policy_acceleration
-from ...models.sym import fmax, fmin, if_else
 from ...models.vehicle import step
-from ...scenario import CrossingDecision, Scenario
+from ...scenario import Scenario
+from .parameters import CycleParameters
 from .solver import (
     IPOPT,
     SQP,
@@ -88,11 +92,7 @@ SAFETY_MARGIN_M = 0.01
 #: Weight pulling a tied free input onto the shared one [1/(m/s^2)^2].
 TIE_REGULARISATION = 1.0e-6
 
-AHEAD = "ahead"
-BEHIND = "behind"
-NO_ORDER = "none"
-
-LIGHT_BRANCHES = ("green", "red")
+__all__ = ["AHEAD", "BEHIND", "LIGHT_BRANCHES", "NO_ORDER", "ProblemSpec", "TreeProblem"]
 
 Orders = tuple[str, ...]
 
@@ -102,7 +102,8 @@ class ProblemSpec:
     """What is fixed for a planner's episode: structure and constants of the NLP.
 
     Attributes:
-        kind: ``driver_type`` (merge), ``crossing`` (intersection) or ``traffic_light``.
+        kind: the conflict kind's name (:mod:`sumo_branch.kinds`; ask
+            :attr:`conflict_kind`).
         branches: branch names (HV policies, or ``green`` / ``red``).
         policy_kinds: each branch's HV policy kind (``None`` for the light).
         n_steps: prediction steps ``N`` = ``horizon / dt``.
@@ -172,13 +173,14 @@ class ProblemSpec:
             "comfort_brake_mps2": ego.comfort_brake_mps2,
             "substeps": max(1, round(planner.dt_s / settings.step_s)),
         }
-        if scenario.kind == "traffic_light":
-            return cls(branches=LIGHT_BRANCHES, policy_kinds=(None, None), **common)
+        kind = scenario.conflict_kind
+        if not kind.needs_human:
+            branches = kind.branch_names(scenario)
+            return cls(branches=branches, policy_kinds=(None,) * len(branches), **common)
         human = settings.human
         if human is None or scenario.human_conflict is None:
             raise ValueError(f"scenario {scenario.name}: a '{scenario.kind}' tree needs an HV")
         policies = scenario.human_policies
-        decision = settings.decision
         return cls(
             branches=tuple(p.name for p in policies),
             policy_kinds=tuple(p.kind for p in policies),
@@ -186,14 +188,28 @@ class ProblemSpec:
             human_length_m=human.length_m,
             d_safe_m=planner.d_safe_m,
             human_zone_m=scenario.human_conflict.zone_length_m,
-            decision=decision.params() if isinstance(decision, CrossingDecision) else None,
+            decision=kind.decision_model(settings.decision),
             **common,
         )
 
     @property
+    def conflict_kind(self) -> ConflictKind:
+        """The conflict kind object."""
+        return conflict_kind(self.kind)
+
+    @property
     def has_human(self) -> bool:
         """The tree predicts an HV."""
-        return self.kind != "traffic_light"
+        return self.conflict_kind.needs_human
+
+    @property
+    def geometry(self) -> PairGeometry:
+        """The constants the safety rules are stated in."""
+        return PairGeometry.of(self)
+
+    def rule(self, order: str, branch: str) -> YieldRule | None:
+        """The safety rule of one branch under one order (``None``: unconstrained)."""
+        return self.conflict_kind.rule(self.geometry, order, branch)
 
     @property
     def n_branches(self) -> int:
@@ -202,9 +218,7 @@ class ProblemSpec:
 
     def order_combinations(self) -> list[Orders]:
         """Every order combination (``2^J``; one, ``none``, for the light)."""
-        if not self.has_human:
-            return [(NO_ORDER,) * self.n_branches]
-        return list(itertools.product((BEHIND, AHEAD), repeat=self.n_branches))
+        return list(itertools.product(self.conflict_kind.orders, repeat=self.n_branches))
 
     def single(self, branch: int) -> ProblemSpec:
         """The spec of a one-branch tree: branch ``branch`` alone (no decision model).
@@ -330,9 +344,32 @@ class TreeProblem:
         self.spec = spec
         self.orders = tuple(orders)
         self.settings = settings or SolverSettings()
+        self._size_stages()
+        p, pvec = self._declare_parameters()
+        self._policy_before, self._policy_after = self._policies(p)
+        stages = self._build_stages(p)
+        weight, p_model = self._weights(p, stages.final)
+        objective = ca.dot(weight, stages.branch_cost) + stages.tie_reg
+        self._assemble(stages, pvec, objective)
+        self._hessian = self._gauss_newton_hessian(stages, pvec, weight)
+        report = [*stages.traj.report(), weight, stages.branch_cost, p_model]
+        # one output (split in NumPy): a single conversion per call
+        self._report_shapes = [(r.shape[0], r.shape[1]) for r in report]
+        x = self.nlp["x"]
+        self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
+        self._constraints = ca.Function("constraints", [x, pvec], [self.nlp["g"]])
+        self._rollout = self._build_rollout(p, pvec)
+        index = np.arange(self.n_x).reshape(spec.n_steps, self.stage_size)
+        self._w_index = index[:, : spec.n_branches]
+        self._solvers: dict[str, ca.Function] = {}
+
+    # -- the construction, step by step ---------------------------------------------
+    def _size_stages(self) -> None:
+        """Which HV states are variables, and the sizes of the stages."""
+        spec = self.spec
         n, n_br = spec.n_steps, spec.n_branches
         self.human = spec.has_human
-        self.decides = spec.kind == "crossing" and spec.decision is not None
+        self.decides = spec.decision is not None
         # An HV that does not react to the AV (track / stop policies, the behind order,
         # the non-interactive model) has a trajectory fixed by the parameters: it is an
         # expression, not a variable, which keeps the stages small for the QP solver.
@@ -342,72 +379,67 @@ class TreeProblem:
         self.n_state = sum(self._branch_sizes) + (4 if self.decides else 0)
         self.stage_size = n_br + self.n_state
         self.n_x = n * self.stage_size
+
+    def _declare_parameters(self) -> tuple[dict[str, ca.SX], ca.SX]:
+        """The parameter blocks (:meth:`CycleParameters.layout`) and their vector."""
         self.params = _Blocks("p_")
         p = {
             name: self.params.add(name, rows, cols)
-            for name, rows, cols in (
-                ("x0_a", 2, 1),
-                ("x0_h", 2, 1),
-                ("u_prev", 1, 1),
-                ("v_ref", 1, 1),
-                ("hv_before", n, n_br),
-                ("tied", n, n_br),
-                ("anchor", n_br, 1),
-                ("relax", n_br, 1),
-                ("p_fixed", n_br, 1),
-                ("from_model", 1, 1),
-                ("branch_onehot", n + 1, 1),
-                ("v_ref_h", n_br, 1),
-                ("xi_stop_h", n_br, 1),
-                ("v_ref_before", 1, 1),
-            )
+            for name, rows, cols in CycleParameters.layout(self.spec.n_steps, self.spec.n_branches)
         }
-        pvec = self.params.vector()
-        self._policy_before, self._policy_after = self._policies(p)
+        return p, self.params.vector()
 
-        # -- the NLP, stage by stage ----------------------------------------------------
-        stage_vars: list[ca.SX] = []
-        equality: list[bool] = []
-        rows: list[Any] = []
-        ng: list[int] = []
-        costs: list[Any] = [0] * n_br
-        tie_reg: Any = 0
-        traj = _Trajectories(n, n_br)
+    def _build_stages(self, p: Mapping[str, ca.SX]) -> _Stages:
+        """The NLP stage by stage: variables, dynamics rows, safety rows, stage costs."""
+        n, n_br = self.spec.n_steps, self.spec.n_branches
+        stages = _Stages(costs=[0] * n_br, traj=_Trajectories(n, n_br))
         state = self._initial_state(p)
-        traj.store(0, state)
+        stages.traj.store(0, state)
         for k in range(n):
             w = ca.SX.sym(f"W_{k}", n_br)
             u, uh, following, stage_costs, tie = self._transition(k, state, w, p, clip=False)
             x_next = ca.SX.sym(f"X_{k + 1}", self.n_state)
-            stage_vars += [w, x_next]
+            stages.variables += [w, x_next]
             gap = x_next - following.vector(self.hv_variables)
             path = self._path_constraints(k, state, u, uh, p)
-            rows += [*ca.vertsplit(gap), *path]
-            equality += [True] * self.n_state + [False] * len(path)
-            ng.append(len(path))
+            stages.rows += [*ca.vertsplit(gap), *path]
+            stages.equality += [True] * self.n_state + [False] * len(path)
+            stages.ng.append(len(path))
             for j in range(n_br):
-                costs[j] += stage_costs[j]
-            tie_reg += tie
-            traj.store_inputs(k, u, uh)
+                stages.costs[j] += stage_costs[j]
+            stages.tie_reg += tie
+            stages.traj.store_inputs(k, u, uh)
             state = self._unpack(x_next, following)
-            traj.store(k + 1, state)
-        terminal = self._terminal_constraints(state, p)
-        rows += terminal
-        equality += [False] * len(terminal)
-        ng.append(len(terminal))
+            stages.traj.store(k + 1, state)
+        stages.terminal = self._terminal_constraints(state, p)
+        stages.rows += stages.terminal
+        stages.equality += [False] * len(stages.terminal)
+        stages.ng.append(len(stages.terminal))
+        stages.branch_cost = ca.vertcat(*stages.costs)
+        stages.final = state
+        return stages
 
-        branch_cost = ca.vertcat(*costs)
-        p_model = self._model_probabilities(ca.vertcat(*state.hold)) if self.decides else None
+    def _weights(self, p: Mapping[str, ca.SX], final: _State) -> tuple[Any, Any]:
+        """The branches' cost weights and the decision model's probabilities.
+
+        ``P_j = from_model P_model_j + (1 - from_model) p_fixed_j``; ``P_model`` of the
+        held state at the branching step where the kind has a decision model, else
+        ``p_fixed``.
+        """
+        p_model = self._model_probabilities(ca.vertcat(*final.hold)) if self.decides else None
         if p_model is None:
             p_model = p["p_fixed"]
         weight = p["from_model"] * p_model + (1 - p["from_model"]) * p["p_fixed"]
-        objective = ca.dot(weight, branch_cost) + tie_reg
+        return weight, p_model
 
-        x = ca.vertcat(*stage_vars)
-        g = ca.vertcat(*rows)
+    def _assemble(self, stages: _Stages, pvec: ca.SX, objective: Any) -> None:
+        """The ``nlpsol`` problem, its bounds and its OCP structure."""
+        n, n_br = self.spec.n_steps, self.spec.n_branches
+        x = ca.vertcat(*stages.variables)
+        g = ca.vertcat(*stages.rows)
         self.nlp = {"x": x, "p": pvec, "f": objective, "g": g}
-        self.equality = np.array(equality, dtype=bool)
-        self.n_g = len(rows)
+        self.equality = np.array(stages.equality, dtype=bool)
+        self.n_g = len(stages.rows)
         self.lbg = np.where(self.equality, 0.0, -np.inf)
         self.ubg = np.zeros(self.n_g)
         self.lbx, self.ubx = self._variable_bounds()
@@ -417,36 +449,32 @@ class TreeProblem:
         self.structure = (
             [0] + [self.n_state] * n,
             [n_br] * n + [0],
-            ng,
+            stages.ng,
         )
-        # Gauss-Newton Hessian: the stage costs' Hessian at the current weights (the
-        # dynamics and the safety rows are piecewise linear in the variables).
+
+    def _gauss_newton_hessian(self, stages: _Stages, pvec: ca.SX, weight: Any) -> ca.Function:
+        """The stage costs' Hessian at the current weights, plus the terminal rows' curvature.
+
+        The dynamics and the safety rows are piecewise linear in the variables; the
+        terminal rows are convex (multipliers of ``<= 0`` rows are >= 0).
+        """
+        x = self.nlp["x"]
         lam_f = ca.SX.sym("lam_f")
         lam_g = ca.SX.sym("lam_g", self.n_g)
-        hessian = ca.hessian(tie_reg, x)[0]
-        for j in range(n_br):
-            hessian += weight[j] * ca.hessian(costs[j], x)[0]
+        hessian = ca.hessian(stages.tie_reg, x)[0]
+        for j in range(self.spec.n_branches):
+            hessian += weight[j] * ca.hessian(stages.costs[j], x)[0]
         hessian = lam_f * hessian
-        # plus the convex terminal rows' curvature (multipliers of ``<= 0`` rows are >= 0)
+        terminal = stages.terminal
         for i, row in enumerate(terminal):
             hessian += ca.fmax(lam_g[self.n_g - len(terminal) + i], 0) * ca.hessian(row, x)[0]
-        self._hessian = ca.Function(
+        return ca.Function(
             "gn_hessian",
             [x, pvec, lam_f, lam_g],
             [hessian],
             ["x", "p", "lam_f", "lam_g"],
             ["hess_gamma_x_x"],
         )
-        report = [traj.u, traj.xa, traj.va, traj.xh, traj.vh, traj.uh, weight, branch_cost]
-        report.append(p_model)
-        # one output (split in NumPy): a single conversion per call
-        self._report_shapes = [(r.shape[0], r.shape[1]) for r in report]
-        self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
-        self._constraints = ca.Function("constraints", [x, pvec], [g])
-        self._rollout = self._build_rollout(p, pvec)
-        index = np.arange(self.n_x).reshape(n, self.stage_size)
-        self._w_index = index[:, :n_br]
-        self._solvers: dict[str, ca.Function] = {}
 
     # -- pieces of the problem --------------------------------------------------------
     def _initial_state(self, p: Mapping[str, ca.SX]) -> _State:
@@ -607,15 +635,10 @@ class TreeProblem:
         spec = self.spec
         assert spec.decision is not None
         xi_a, v_a, xi_h, v_h = ca.vertsplit(state)
-        # The arguments of p_cross as in HumanAgent.crossing_probability.
-        crossing = p_cross(
-            -xi_a, v_a, -xi_h, spec.human_zone_m + spec.human_length_m - xi_h, v_h, spec.decision
+        crossing = p_cross_at(
+            xi_a, v_a, xi_h, v_h, spec.human_zone_m, spec.human_length_m, spec.decision
         )
-        index = {name: j for j, name in enumerate(spec.branches)}
-        out = ca.SX.zeros(spec.n_branches, 1)
-        out[index["cross"]] = crossing
-        out[index["stop"]] = 1 - crossing
-        return out
+        return ca.vertcat(*spec.conflict_kind.model_probabilities(spec.branches, crossing))
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         spec = self.spec
@@ -646,9 +669,9 @@ class TreeProblem:
         return ca.Function("rollout", [w_all, pvec], [ca.vertcat(*blocks)])
 
     # -- use --------------------------------------------------------------------------
-    def pack_parameters(self, values: Mapping[str, Any]) -> np.ndarray:
-        """The flat parameter vector from named blocks (see the module docstring)."""
-        return self.params.pack(values)
+    def pack_parameters(self, values: CycleParameters) -> np.ndarray:
+        """The flat parameter vector of a cycle's values (see the module docstring)."""
+        return self.params.pack(values.blocks())
 
     def rollout(self, w: np.ndarray, p: Any) -> ca.DM:
         """A primal guess: the states that the free inputs ``w`` (``(N, J)``) produce."""
@@ -719,6 +742,22 @@ class TreeProblem:
         return np.asarray(x).ravel()[self._w_index]
 
 
+@dataclass
+class _Stages:
+    """What the stage-by-stage construction collects (see ``TreeProblem._build_stages``)."""
+
+    costs: list[Any]
+    traj: _Trajectories
+    variables: list[ca.SX] = field(default_factory=list)
+    rows: list[Any] = field(default_factory=list)
+    equality: list[bool] = field(default_factory=list)
+    ng: list[int] = field(default_factory=list)
+    tie_reg: Any = 0
+    terminal: list[Any] = field(default_factory=list)
+    branch_cost: Any = None
+    final: Any = None
+
+
 class _Trajectories:
     """Collects the symbolic trajectories of every branch while the NLP is built."""
 
@@ -742,6 +781,10 @@ class _Trajectories:
             self.u[k, j] = u[j]
             self.uh[k, j] = uh[j]
 
+    def report(self) -> list[ca.SX]:
+        """``u, xi_a, v_a, xi_h, v_h, u_h`` (the order of :class:`Prediction`)."""
+        return [self.u, self.xa, self.va, self.xh, self.vh, self.uh]
+
 
 def order_constraint(
     spec: ProblemSpec,
@@ -753,33 +796,12 @@ def order_constraint(
 ) -> Any:
     """The ``<= 0`` safety expression of one branch at one instant (``None``: none).
 
-    On floats or CasADi symbols (the NLP rows and the pruning rollouts use this one
-    definition). The merge's and the intersection's rows are disjunctions (``fmax`` /
-    ``fmin``): "the HV has not reached the conflict yet, or the AV is clear of it". Where
-    the HV's position is fixed by the parameters (it does not react to the AV), pass the
-    row's ``fixed_margin`` (the row is ``g + margin <= 0``): the disjunction is then
-    decided on the HV's side with ``if_else``, giving a row with the same feasible set
-    that is linear in the AV's position, so a linearisation never sees the flat piece.
+    The kind's rule (:meth:`~sumo_branch.kinds.safety.YieldRule.row`) on floats or CasADi
+    symbols (the NLP rows and the pruning rollouts use this one definition); pass the
+    row's ``fixed_margin`` where the HV's position is fixed by the parameters.
     """
-    if spec.kind == "traffic_light":
-        return xi_a + spec.stop_offset_m if branch == "red" else None
-    if spec.kind == "driver_type":
-        if order == AHEAD:
-            clear_of = xi_a - spec.ego_length_m - spec.d_safe_m
-            if fixed_margin is not None:
-                return if_else(xi_h + fixed_margin <= 0.0, xi_h, xi_h - clear_of)
-            return xi_h - fmax(0.0, clear_of)
-        return xi_a - fmax(0.0, xi_h - spec.human_length_m - spec.d_safe_m)
-    if order == AHEAD:
-        if fixed_margin is not None:
-            return if_else(
-                xi_h + fixed_margin <= 0.0, xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a
-            )
-        return fmin(xi_h, spec.ego_zone_m + spec.ego_length_m - xi_a)
-    to_clear = spec.human_zone_m + spec.human_length_m - xi_h
-    if fixed_margin is not None:
-        return if_else(to_clear + fixed_margin <= 0.0, to_clear, xi_a)
-    return fmin(xi_a, to_clear)
+    rule = spec.rule(order, branch)
+    return None if rule is None else rule.row(xi_a, xi_h, fixed_margin)
 
 
 def terminal_constraint(
@@ -793,22 +815,16 @@ def terminal_constraint(
 ) -> Any:
     """Where the AV must wait before a line, it can still stop there after the horizon.
 
-    Red light: ``xi_A + v_A^2 / (2 b) <= -stop_offset``; intersection behind:
-    ``fmin(xi_A + v_A^2 / (2 b), Z_H + L_H - xi_H) <= 0`` (the HV has cleared, or the
-    AV can stop before the zone) with the comfortable braking ``b``. Without it the
-    cheapest plan reaches the line at speed at the end of the horizon and the next
-    cycle is infeasible. ``None`` where there is no such row; ``fixed_margin`` as in
-    :func:`order_constraint`.
+    The kind's rule on the AV's stopping point ``xi_A + v_A^2 / (2 b)`` with the
+    comfortable braking ``b`` (:meth:`~sumo_branch.kinds.safety.YieldRule.terminal_row`):
+    red light ``xi_A + v_A^2 / (2 b) <= -stop_offset``; intersection behind
+    ``fmin(xi_A + v_A^2 / (2 b), Z_H + L_H - xi_H) <= 0``. ``None`` where there is no
+    such row; ``fixed_margin`` as in :func:`order_constraint`.
     """
-    stopping_m = v_a * v_a / (2.0 * spec.comfort_brake_mps2)
-    if spec.kind == "traffic_light" and branch == "red":
-        return xi_a + stopping_m + spec.stop_offset_m
-    if spec.kind == "crossing" and order == BEHIND:
-        to_clear = spec.human_zone_m + spec.human_length_m - xi_h
-        if fixed_margin is not None:
-            return if_else(to_clear + fixed_margin <= 0.0, to_clear, xi_a + stopping_m)
-        return fmin(xi_a + stopping_m, to_clear)
-    return None
+    rule = spec.rule(order, branch)
+    if rule is None:
+        return None
+    return rule.terminal_row(xi_a, v_a, xi_h, spec.comfort_brake_mps2, fixed_margin)
 
 
 def _position(xi: Any, v: Any, u: Any, tau_s: float) -> Any:

@@ -43,20 +43,18 @@ infeasibility test is a rollout.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from ...kinds.safety import FREE_M
 from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
-from .problem import AHEAD, BEHIND, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
+from .parameters import CycleParameters
+from .problem import AHEAD, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
 
 #: Rounding allowance on top of the feasibility tolerance [m].
 _ROUNDING_M = 1e-9
-#: A position bound that does not bind [m].
-FREE_M = 1.0e4
 
 
 @dataclass(frozen=True)
@@ -99,23 +97,23 @@ class OrderRelaxations:
 
     Args:
         spec: the tree problem's spec.
-        values: the cycle's named parameter values (as packed into the NLP).
+        values: the cycle's parameter values (as packed into the NLP).
         feasibility_tol: violations up to this are accepted as feasible [m].
     """
 
-    def __init__(self, spec: ProblemSpec, values: Mapping[str, Any], feasibility_tol: float):
+    def __init__(self, spec: ProblemSpec, values: CycleParameters, feasibility_tol: float):
         self.spec = spec
         self.tolerance = feasibility_tol + _ROUNDING_M
         n = spec.n_steps
-        self._relax = np.broadcast_to(np.asarray(values["relax"], dtype=float), (spec.n_branches,))
-        x0_a = np.asarray(values["x0_a"], dtype=float).ravel()
+        self._relax = np.broadcast_to(np.asarray(values.relax, dtype=float), (spec.n_branches,))
+        x0_a = np.asarray(values.x0_a, dtype=float).ravel()
         self.greedy = _av_profile(spec, x0_a[0], x0_a[1], accelerate=True)
         self.braking = _av_profile(spec, x0_a[0], x0_a[1], accelerate=False)
         self._taus = spec.dt_s * np.arange(1, spec.substeps + 1) / spec.substeps
         self._greedy_at = self.greedy.positions(self._taus)
         self._braking_at = self.braking.positions(self._taus)
         self._hv_before = np.broadcast_to(
-            np.asarray(values["hv_before"], dtype=float), (n, spec.n_branches)
+            np.asarray(values.hv_before, dtype=float), (n, spec.n_branches)
         )
         self._values = values
         self._cache: dict[tuple[int, str], Relaxation] = {}
@@ -216,10 +214,10 @@ class OrderRelaxations:
         values = self._values
         assert spec.driver is not None
         n, dt = spec.n_steps, spec.dt_s
-        x0_h = np.asarray(values["x0_h"], dtype=float).ravel()
-        before = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=float(values["v_ref_before"]))
-        v_ref = np.broadcast_to(np.asarray(values["v_ref_h"], dtype=float), (spec.n_branches,))
-        xi_stop = np.broadcast_to(np.asarray(values["xi_stop_h"], dtype=float), (spec.n_branches,))
+        x0_h = np.asarray(values.x0_h, dtype=float).ravel()
+        before = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=float(values.v_ref_before))
+        v_ref = np.broadcast_to(np.asarray(values.v_ref_h, dtype=float), (spec.n_branches,))
+        xi_stop = np.broadcast_to(np.asarray(values.xi_stop_h, dtype=float), (spec.n_branches,))
         kind = spec.policy_kinds[j]
         assert kind is not None
         after = HumanPolicy(spec.branches[j], kind, float(v_ref[j]), float(xi_stop[j]))
@@ -282,38 +280,19 @@ def _position_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` on the AV's position implied by the safety rows [m].
 
-    The rows (see :func:`~.problem.order_constraint`) ``g + margin <= tol``, solved for
-    ``xi_A`` given the HV's positions ``xi_h`` (any shape; the bounds have its shape).
+    The kind's rule (:meth:`~sumo_branch.kinds.safety.YieldRule.av_bounds`) ``g + margin
+    <= tol``, solved for ``xi_A`` given the HV's positions ``xi_h`` (any shape; the
+    bounds have its shape).
     """
-    free_lower = np.full(xi_h.shape, -FREE_M)
-    free_upper = np.full(xi_h.shape, FREE_M)
-    if spec.kind == "traffic_light":
-        if branch == "red":
-            return free_lower, np.full(xi_h.shape, tol - margin - spec.stop_offset_m)
-        return free_lower, free_upper
-    if spec.kind == "driver_type":
-        if order == AHEAD:  # xi_H + margin - fmax(0, xi_A - L_A - d) <= tol
-            needed = xi_h + margin - tol + spec.ego_length_m + spec.d_safe_m
-            return np.where(xi_h + margin <= tol, -FREE_M, needed), free_upper
-        # xi_A + margin - fmax(0, xi_H - L_H - d) <= tol
-        upper = np.maximum(0.0, xi_h - spec.human_length_m - spec.d_safe_m) + tol - margin
-        return free_lower, upper
-    if order == AHEAD:  # fmin(xi_H, Z_A + L_A - xi_A) + margin <= tol
-        needed = spec.ego_zone_m + spec.ego_length_m + margin - tol
-        return np.where(xi_h + margin <= tol, -FREE_M, needed), free_upper
-    # fmin(xi_A, Z_H + L_H - xi_H) + margin <= tol
-    cleared = spec.human_zone_m + spec.human_length_m - xi_h + margin <= tol
-    return free_lower, np.where(cleared, FREE_M, tol - margin)
+    rule = spec.rule(order, branch)
+    if rule is None:
+        return np.full(xi_h.shape, -FREE_M), np.full(xi_h.shape, FREE_M)
+    return rule.av_bounds(xi_h, tol, margin)
 
 
 def _terminal_bound(
     spec: ProblemSpec, order: str, branch: str, xi_h: float, tol: float, margin: float
 ) -> float:
     """Upper bound on ``xi_A + v_A^2 / (2 b)`` from :func:`~.problem.terminal_constraint`."""
-    if spec.kind == "traffic_light" and branch == "red":
-        return tol - margin - spec.stop_offset_m
-    if spec.kind == "crossing" and order == BEHIND:
-        if spec.human_zone_m + spec.human_length_m - xi_h + margin <= tol:
-            return FREE_M
-        return tol - margin
-    return FREE_M
+    rule = spec.rule(order, branch)
+    return FREE_M if rule is None else rule.terminal_bound(xi_h, tol, margin)
