@@ -274,8 +274,8 @@ def _independent_solve(planner: TreeMpcPlanner) -> list[Independent]:
     assert cycle is not None
     spec = planner.spec
     n, n_br = spec.n_steps, spec.n_branches
-    tied = np.asarray(cycle.values["tied"], dtype=float) > 0.5
-    anchor = int(np.argmax(cycle.values["anchor"]))
+    tied = np.asarray(cycle.values.tied, dtype=float) > 0.5
+    anchor = int(np.argmax(cycle.values.anchor))
     out = []
     for orders in cycle.combinations:
         problem = PaperProblem(spec, cycle.values, orders)
