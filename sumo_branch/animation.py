@@ -216,7 +216,7 @@ class _Frames:
             )
         self._follow([ego, *(line.xy for line in drawing.lines)])
         orders = ", ".join(f"{b.policy}: AV {b.order}" for b in plan.branches if b.order != "none")
-        belief = belief_text(plan, self.scene.kind)
+        belief = belief_text(plan, self.scene.decider)
         details = "; ".join(part for part in (belief, orders) if part)
         self.title.set_text(f"{self.prefix}, t = {t_s:.1f} s\n{details}")
         return self.dynamic

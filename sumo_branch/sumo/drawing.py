@@ -79,6 +79,11 @@ class Scene:
             kind=str(header["kind"]),
         )
 
+    @property
+    def decider(self) -> str:
+        """Who the tree's branches are about: the HV, or (without one) the light."""
+        return "HV" if self.human_route is not None else "light"
+
     def ego_xy(self, xi_m: Sequence[float] | np.ndarray, offset_m: float = 0.0) -> np.ndarray:
         """Network coordinates ``(n, 2)`` [m] of the AV's positions ``xi`` [m]."""
         s = np.asarray(xi_m, dtype=float) + self.ego_s_conflict_m
@@ -159,9 +164,9 @@ class TreeDrawing:
     marks: list[Mark] = field(default_factory=list)
 
 
-def belief_text(plan: Plan, kind: str) -> str:
-    """The HV's (or the light's) current mode belief: each branch's probability."""
-    who = "light" if kind == "traffic_light" else "HV"
+def belief_text(plan: Plan, who: str) -> str:
+    """The current mode belief about ``who`` (the HV, or the light): each branch's
+    probability."""
     if not plan.branches:
         return ""
     if len(plan.branches) == 1:
@@ -229,7 +234,7 @@ def tree_drawing(
                 Line(f"hv.{j}", hv_xy, rgb, width, "hv", branch.policy, branch.probability)
             )
             drawing.marks += _dots(f"hv.{j}", branch.hv, scene.human_xy, -offset, rgb)
-    belief = belief_text(plan, scene.kind)
+    belief = belief_text(plan, scene.decider)
     if belief:
         hv = next((b.hv for b in plan.branches if b.hv is not None), None)
         if hv is not None and scene.human_route is not None:
