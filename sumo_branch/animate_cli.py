@@ -95,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         writer_for(args.out, args.fps)  # a bad format or no ffmpeg: before any work
+    except AnimationError as err:
+        print(f"sumo-branch: {err}", file=sys.stderr)
+        return _EXIT_USAGE
+    try:
         if not args.run_dir.is_dir():
             raise RecordingError(f"{args.run_dir} is not a directory")
         if is_study_dir(args.run_dir):

@@ -113,6 +113,7 @@ def run_episode(
     stop_at_s: float | None = None,
     on_plan: Callable[[Observation, Plan], None] | None = None,
     viewer: Viewer | None = None,
+    record_plans: bool = True,
 ) -> EpisodeResult:
     """Run one closed-loop episode.
 
@@ -130,6 +131,8 @@ def run_episode(
             ``gui=True``): its SUMO options go on the command line, it is attached to the
             session once it runs, shown every cycle's plan (before ``on_plan``) and told
             when the episode ends.
+        record_plans: with ``out_dir``, also write every cycle's plan
+            (``<prefix>plans.jsonl``, what ``sumo-branch animate`` reads; 0.7-1.7 MB).
 
     Returns:
         The summary, the step records and the plans.
@@ -164,17 +167,20 @@ def run_episode(
         with SumoSession(run) as sim:
             if viewer is not None:
                 viewer.attach(sim)
-            loop.run(sim, settings.duration_s if stop_at_s is None else stop_at_s)
-            if viewer is not None:
-                viewer.finish()
+            try:
+                loop.run(sim, settings.duration_s if stop_at_s is None else stop_at_s)
+            finally:
+                if viewer is not None:
+                    viewer.finish()
     summary = loop.summary(seed)
     records = pd.DataFrame.from_records(loop.records)
     outputs: dict[str, str] = {}
     if out_dir is not None:
         outputs = _write_outputs(out_dir, prefix, records, run)
-        plans_file = out_dir / f"{prefix}plans.jsonl"
-        write_plans(plans_file, plans_header(scenario, planner.name, seed), loop.plans)
-        outputs["plans"] = str(plans_file)
+        if record_plans:
+            plans_file = out_dir / f"{prefix}plans.jsonl"
+            write_plans(plans_file, plans_header(scenario, planner.name, seed), loop.plans)
+            outputs["plans"] = str(plans_file)
     summary["outputs"] = outputs
     if out_dir is not None:
         (out_dir / f"{prefix}summary.json").write_text(json.dumps(summary, indent=2) + "\n")

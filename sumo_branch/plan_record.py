@@ -6,7 +6,7 @@ without the scenario file (network, routes, conflict points)::
     {"header": {"format": 1, "scenario": "merge", "planner": "branch", "seed": 0,
                 "kind": "driver_type", "network_file": "/.../merge.net.xml",
                 "ego_route": [...], "human_route": [...] or null,
-                "ego_s_conflict_m": 296.1, "human_s_conflict_m": ... or null,
+                "ego_s_conflict_m": 303.88, "human_s_conflict_m": ... or null,
                 "ego_zone_length_m": 0.0, "human_zone_length_m": ..., "period_s": 0.2}}
 
 then one line per planning cycle, ``{"t": <time [s]>, "plan": <Plan.to_dict()>}`` with
@@ -99,14 +99,25 @@ def read_plans(path: Path) -> tuple[dict[str, Any], list[tuple[float, Plan]]]:
     Raises:
         ValueError: not a plans file (no header line, or an unknown format).
     """
-    with path.open(encoding="utf-8") as stream:
-        lines = [json.loads(line) for line in stream if line.strip()]
-    if not lines or "header" not in lines[0]:
+    try:
+        with path.open(encoding="utf-8") as stream:
+            lines = [json.loads(line) for line in stream if line.strip()]
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: cannot read it: {err}") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: line {err.lineno}: not JSON ({err.msg})") from None
+    if not lines or not isinstance(lines[0], dict) or "header" not in lines[0]:
         raise ValueError(f"{path}: not a plans file (its first line is no header)")
     header = lines[0]["header"]
     if header.get("format") != PLANS_FORMAT:
         raise ValueError(f"{path}: plans format {header.get('format')!r}, expected {PLANS_FORMAT}")
-    return header, [(float(line["t"]), plan_from_dict(line["plan"])) for line in lines[1:]]
+    plans = []
+    for number, line in enumerate(lines[1:], start=2):
+        try:
+            plans.append((float(line["t"]), plan_from_dict(line["plan"])))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{path}: line {number}: not a plan ({err!r})") from None
+    return header, plans
 
 
 def plan_from_dict(document: Mapping[str, Any]) -> Plan:

@@ -81,7 +81,10 @@ def load_run_dir(run_dir: Path, name: str | None = None) -> RecordedEpisode:
     trajectory = run_dir / f"{name}_{TRAJECTORY_SUFFIX}"
     if not trajectory.is_file():
         raise RecordingError(f"{trajectory} is missing (written by run --out with the plans)")
-    header, plans = read_plans(run_dir / f"{name}_{PLANS_SUFFIX}")
+    try:
+        header, plans = read_plans(run_dir / f"{name}_{PLANS_SUFFIX}")
+    except ValueError as err:
+        raise RecordingError(str(err)) from None
     return RecordedEpisode(name, header, plans, pd.read_csv(trajectory))
 
 
@@ -110,21 +113,19 @@ def load_study_episode(study_dir: Path, episode_id: str | None) -> RecordedEpiso
     path = study_dir / "episodes" / f"{episode_id}.json"
     if not path.is_file():
         raise RecordingError(f"{study_dir} has no episode {episode_id!r}")
-    record = json.loads(path.read_text(encoding="utf-8"))
-    if record.get("status") != "ok":
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+        status, spec_data = record.get("status"), record["spec"]
+    except (OSError, ValueError, KeyError, AttributeError) as err:
+        raise RecordingError(f"{path}: not an episode record ({err!r})") from None
+    if status != "ok":
         raise RecordingError(f"episode {episode_id} failed in the study: {record.get('error')}")
-    from .cosim import run_episode
-    from .planners import make_planner
-    from .scenario import load_scenario
+    from .study.episode import run_spec_episode
     from .study.plan import EpisodeSpec
-    from .study.studyfile import load_plugins
 
-    spec = EpisodeSpec.from_dict(record["spec"])
-    load_plugins(spec.plugins)
-    scenario = load_scenario(spec.scenario_file, **dict(spec.overrides))
-    planner = make_planner(scenario.settings.planner.name, scenario)
+    spec = EpisodeSpec.from_dict(spec_data)
     with tempfile.TemporaryDirectory(prefix="sumo_branch_animate_") as scratch:
-        result = run_episode(scenario, planner, seed=spec.seed, out_dir=Path(scratch))
+        result = run_spec_episode(spec, Path(scratch), record_plans=True)
         recorded = load_run_dir(Path(scratch))
     cost, expected = result.summary["closed_loop_cost"], record["summary"]["closed_loop_cost"]
     if not math.isclose(cost, expected, rel_tol=1e-6, abs_tol=1e-9):

@@ -9,7 +9,8 @@ overrides of one base file, not copies.
 Every problem with a file is reported as one :class:`ScenarioError` naming the file,
 the field and the reason, e.g.::
 
-    scenarios/merge.toml: human.s_br_m: 310.0 is past the conflict point at 296.1 m
+    scenarios/merge.toml: human.s_br_m: 310 m must lie after the departure (219.6 m)
+    and before the conflict point at 304.6 m
 """
 
 from __future__ import annotations
@@ -490,14 +491,17 @@ def _build(path: Path, data: dict[str, Any]) -> Scenario:
 
 
 def _check_initial(path: Path, settings: ScenarioFile) -> None:
-    """Every ``[initial]`` key names a numeric setting, and both corners of the ranges
-    (all lows, all highs) make a valid scenario."""
+    """Every ``[initial]`` key names a numeric setting of a state, and every corner of
+    the ranges' box (up to :data:`_MAX_CORNER_KEYS` keys; else all lows and all highs)
+    makes a valid scenario."""
     data = settings.model_dump()
     for key, (low, high) in settings.initial.items():
         field = f'initial."{key}"' if "." in key else f"initial.{key}"
         present, value = dotted_value(data, key)
-        if not present or key.split(".")[0] in ("initial", *_NOT_INITIAL):
-            raise ScenarioError(path, field, "no such initial-state setting in the scenario")
+        if not present:
+            raise ScenarioError(path, field, "no such setting in the scenario")
+        if key.split(".")[0] in ("initial", *_NOT_INITIAL):
+            raise ScenarioError(path, field, "not part of an initial state")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(path, field, f"not a number in the scenario (is {value!r})")
         if not (math.isfinite(low) and math.isfinite(high) and low <= high):
@@ -588,8 +592,7 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
                 f"{human.s_br_m:g} m must lie after the departure ({human.depart_pos_m:g} m) "
                 f"and before the conflict point at {human_conflict.s_conflict_m:.1f} m",
             )
-    else:
-        settings = kind.check(path, settings, ego_conflict)
+    settings = kind.check(path, settings, ego_conflict)
     return Scenario(
         file=path,
         settings=settings,

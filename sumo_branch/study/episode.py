@@ -90,7 +90,17 @@ def _record(
     }
 
 
-def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str]]:
+def run_spec_episode(spec: EpisodeSpec, out_dir: Path, record_plans: bool = False) -> Any:
+    """Build a spec's scenario and planner and run its closed loop, outputs in ``out_dir``.
+
+    Args:
+        spec: the episode.
+        out_dir: where SUMO's outputs (and the plans, with ``record_plans``) are written.
+        record_plans: also write every cycle's plan (what ``sumo-branch animate`` reads).
+
+    Returns:
+        The :class:`sumo_branch.cosim.EpisodeResult`.
+    """
     from ..cosim import run_episode
     from ..planners import make_planner
     from ..scenario import load_scenario
@@ -99,8 +109,14 @@ def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str]]:
     load_plugins(spec.plugins)
     scenario = load_scenario(spec.scenario_file, **dict(spec.overrides))
     planner = make_planner(scenario.settings.planner.name, scenario)
+    return run_episode(
+        scenario, planner, seed=spec.seed, out_dir=out_dir, record_plans=record_plans
+    )
+
+
+def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str]]:
     with tempfile.TemporaryDirectory(prefix="sumo_branch_study_") as scratch:
-        result = run_episode(scenario, planner, seed=spec.seed, out_dir=Path(scratch))
+        result = run_spec_episode(spec, Path(scratch))
         files = {}
         for kind in SUMO_OUTPUTS:
             path = result.summary.get("outputs", {}).get(kind)
