@@ -578,6 +578,7 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
 
     ego_conflict = conflict(settings.ego.route, "ego.route")
     _check_departure(path, "ego", settings.ego.depart_pos_m, ego_conflict)
+    _check_route_length(path, settings, ego_conflict)
     human_conflict = None
     if kind.needs_human:
         human = settings.human
@@ -609,6 +610,25 @@ def _check_departure(path: Path, who: str, depart_pos_m: float, conflict: RouteC
             path,
             f"{who}.depart_pos_m",
             f"{depart_pos_m:g} m is not before the conflict point at {conflict.s_conflict_m:.1f} m",
+        )
+
+
+def _check_route_length(path: Path, settings: ScenarioFile, conflict: RouteConflict) -> None:
+    """The AV's route outlasts the episode at its reference speed.
+
+    The closed-loop cost is summed over ``duration_s`` so planners compare on equal
+    terms; an AV that reaches the end of its route earlier ends the episode early.
+    """
+    ego = settings.ego
+    available_m = conflict.route_length_m - ego.depart_pos_m
+    needed_m = ego.v_ref_mps * settings.duration_s
+    if available_m < needed_m:
+        raise ScenarioError(
+            path,
+            "ego.route",
+            f"{available_m:.1f} m of route after the departure at {ego.depart_pos_m:g} m, but "
+            f"{needed_m:.0f} m are driven in the {settings.duration_s:g} s episode at "
+            f"v_ref {ego.v_ref_mps:g} m/s: lengthen the route or shorten duration_s",
         )
 
 

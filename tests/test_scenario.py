@@ -315,3 +315,14 @@ def test_cli_run_out_creates_the_folder(tmp_path: Path, capsys: pytest.CaptureFi
     out = tmp_path / "new" / "nested"
     assert main(["run", "traffic_light", "--planner", "idm", "--out", str(out)]) == 0
     assert any(out.glob("traffic_light_idm_seed0_*summary.json"))
+
+
+def test_route_shorter_than_the_episode(tmp_path: Path) -> None:
+    """An AV that would leave its route before the episode ends is refused: the closed-loop
+    cost is summed over ``duration_s`` so planners compare on equal terms. The light's
+    route leaves 550 - 176 = 374 m after the departure; 40 s at 12 m/s need 480 m."""
+    err = _error(_variant(tmp_path, "traffic_light", "duration_s = 40.0\n"))
+    assert err.field == "ego.route"
+    assert "374.0 m of route" in err.reason and "480 m" in err.reason
+    # 30 s need 360 m, within the 364 m left after the [initial] range's farthest departure (186 m)
+    load_scenario(_variant(tmp_path, "traffic_light", "duration_s = 30.0\n", "ok.toml"))
