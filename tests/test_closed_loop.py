@@ -50,6 +50,12 @@ def _episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]
                 "unhandled_failures": unhandled,
                 "first_ego_s_m": float(first["ego_s_m"]),
                 "first_ego_v_mps": float(first["ego_v_mps"]),
+                "first_human_s_m": (
+                    None
+                    if scenario.human_conflict is None
+                    else float(first["human_xi_m"]) + scenario.human_conflict.s_conflict_m
+                ),
+                "first_human_v_mps": float(first["human_v_mps"]),
             }
         )
     return summaries
@@ -91,6 +97,11 @@ def test_every_seed_draws_its_own_initial_state(
             if ego_pos is not None:
                 assert s["first_ego_s_m"] == pytest.approx(ego_pos, abs=1e-6)
             assert s["first_ego_v_mps"] == pytest.approx(s["initial"]["ego.depart_speed_mps"])
+            human_pos = s["initial"].get("human.depart_pos_m")
+            if human_pos is not None:  # the HV too (1e-6 m: the draw's rounding)
+                assert s["first_human_s_m"] == pytest.approx(human_pos, abs=1e-6)
+                speed = s["initial"]["human.depart_speed_mps"]
+                assert s["first_human_v_mps"] == pytest.approx(speed)
 
 
 @pytest.mark.parametrize("scenario_name", SCENARIOS)
