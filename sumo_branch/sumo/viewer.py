@@ -96,15 +96,16 @@ class GuiViewer:
     def sumo_args(self, passthrough: Sequence[str]) -> tuple[str, ...]:
         """sumo-gui options of the viewer, leaving out what ``passthrough`` sets itself."""
         args: list[str] = []
-        if not {"--gui-settings-file", "-g"} & set(passthrough):
+        given = {arg.split("=", 1)[0] for arg in passthrough}  # "--opt value" or "--opt=value"
+        if not {"--gui-settings-file", "-g"} & given:
             handle, name = tempfile.mkstemp(prefix="sumo_branch_view_", suffix=".xml")
             with os.fdopen(handle, "w") as stream:
                 stream.write(GUI_SETTINGS.format(size=f"{self.label_size:g}"))
             self._settings_file = Path(name)
             args += ["--gui-settings-file", name]
-        if "--window-size" not in passthrough:
+        if "--window-size" not in given:
             args += ["--window-size", f"{self.window_size[0]},{self.window_size[1]}"]
-        if self.keep_open and "--quit-on-end" not in passthrough:
+        if self.keep_open and "--quit-on-end" not in given:
             args += ["--quit-on-end", "false"]
         return tuple(args)
 
