@@ -41,12 +41,14 @@ GRID_PARALLEL = ("A0B0", "B0C0", "C0D0")
 OSM_EGO = SHIPPED_ROUTES["osm"]["ego"]
 OSM_HUMAN = SHIPPED_ROUTES["osm"]["human"]
 
-# The grid by hand (grid.netgcfg): columns 60 m apart, rows 150 m, two 3.2 m lanes per
+# The grid by hand (grid.netgcfg): columns 80 m apart, rows 170 m, two 3.2 m lanes per
 # direction. A junction reaches 2 * 2 * 3.2 / 2 + 4 (netconvert's default radius) = 10.4 m
-# from its centre, so an internal straight lane is 20.8 m and an x edge 60 - 20.8 m.
+# from its centre, so an internal straight lane is 20.8 m and an x edge 80 - 20.8 m.
+COLUMN_M = 80.0
+ROW_M = 170.0
 JUNCTION_HALF_M = 2 * W_M + 4.0
-X_EDGE_M = 60.0 - 2 * JUNCTION_HALF_M
-Y_EDGE_M = 150.0 - 2 * JUNCTION_HALF_M
+X_EDGE_M = COLUMN_M - 2 * JUNCTION_HALF_M
+Y_EDGE_M = ROW_M - 2 * JUNCTION_HALF_M
 THROUGH_M = 2 * JUNCTION_HALF_M
 
 
@@ -174,10 +176,11 @@ def test_find_crossing_on_the_shipped_intersection_keeps_the_old_zone() -> None:
 def test_find_crossing_on_the_grid() -> None:
     crossing = find_crossing(GRID, GRID_EGO, GRID_HUMAN)
     assert crossing.junction_id == "D1"
-    # The AV's lane 0 runs at y = 150 - w/2 - w (south of the centre line of a 2+2 road),
-    # the HV's at x = 180 + w/2 + w.
+    # D1 is at (3 columns, 1 row); the AV's lane 0 runs at y = 170 - w/2 - w (south of the
+    # centre line of a 2+2 road), the HV's at x = 240 + w/2 + w.
+    d1_x, d1_y = 3 * COLUMN_M, ROW_M
     assert (crossing.x_m, crossing.y_m) == pytest.approx(
-        (180.0 + 1.5 * W_M, 150.0 - 1.5 * W_M), abs=TOL_M
+        (d1_x + 1.5 * W_M, d1_y - 1.5 * W_M), abs=TOL_M
     )
     ego_entry = 3 * X_EDGE_M + 2 * THROUGH_M
     human_entry = Y_EDGE_M
@@ -187,9 +190,9 @@ def test_find_crossing_on_the_grid() -> None:
     assert (crossing.human_entry_m, crossing.human_exit_m) == pytest.approx(
         (human_entry, human_entry + THROUGH_M), abs=TOL_M
     )
-    # Centerline crossing: the AV enters D1 at x = 180 - 10.4 and meets x = 184.8.
-    s_ego = ego_entry + (180.0 + 1.5 * W_M) - (180.0 - JUNCTION_HALF_M)
-    s_human = human_entry + (150.0 - 1.5 * W_M) - (150.0 - JUNCTION_HALF_M)
+    # Centerline crossing: the AV enters D1 at x = 240 - 10.4 and meets x = 244.8.
+    s_ego = ego_entry + (d1_x + 1.5 * W_M) - (d1_x - JUNCTION_HALF_M)
+    s_human = human_entry + (d1_y - 1.5 * W_M) - (d1_y - JUNCTION_HALF_M)
     assert crossing.ego_overlap_m == pytest.approx((s_ego - W_M / 2, s_ego + W_M / 2), abs=TOL_M)
     assert crossing.human_overlap_m == pytest.approx(
         (s_human - W_M / 2, s_human + W_M / 2), abs=TOL_M
@@ -315,15 +318,30 @@ def test_new_scenarios_load_with_conflicts_from_the_finders() -> None:
     crossing = find_crossing(GRID, GRID_EGO, GRID_HUMAN)
     assert tuple(grid.settings.ego.route) == GRID_EGO
     assert grid.ego_conflict.s_conflict_m == pytest.approx(crossing.ego_entry_m - margin)
-    assert grid.ego_conflict.s_conflict_m == pytest.approx(158.2, abs=TOL_M)  # the comment
+    # By hand: the AV enters D1 after three x edges and two junctions, the HV after a y edge.
+    ego_s = 3 * X_EDGE_M + 2 * THROUGH_M - margin
+    human_s = Y_EDGE_M - margin
+    assert grid.ego_conflict.s_conflict_m == pytest.approx(ego_s, abs=TOL_M)
+    assert grid.ego_conflict.s_conflict_m == pytest.approx(218.2, abs=TOL_M)  # the comment
     assert grid.human_conflict is not None
-    assert grid.human_conflict.s_conflict_m == pytest.approx(128.2, abs=TOL_M)
+    assert grid.human_conflict.s_conflict_m == pytest.approx(human_s, abs=TOL_M)
+    assert grid.human_conflict.s_conflict_m == pytest.approx(148.2, abs=TOL_M)
     assert grid.ego_conflict.zone_length_m == pytest.approx(THROUGH_M + 2 * margin, abs=TOL_M)
-    # Two junctions before the conflict, from the departure.
+    # Two junctions before the conflict, from the departure (the random one's too).
     ego_path = route_path(GRID, GRID_EGO)
     before = [p for p in ego_path.passages if p.exit_m <= grid.ego_conflict.s_conflict_m]
     assert [p.junction_id for p in before] == ["B1", "C1"]
-    assert grid.settings.ego.depart_pos_m < before[0].entry_m
+    latest = grid.settings.initial["ego.depart_pos_m"][1]
+    assert grid.settings.ego.depart_pos_m <= latest < before[0].entry_m
+    # The route outlasts the episode at v_ref from the latest departure: it never ends early.
+    left = ego_path.length_m - latest
+    assert ego_path.length_m == pytest.approx(4 * X_EDGE_M + 3 * THROUGH_M, abs=TOL_M)
+    assert left >= grid.settings.ego.v_ref_mps * grid.settings.duration_s
+    # The HV would reach the zone 1 s before the AV (both at their reference speeds).
+    ego_t = (ego_s - grid.settings.ego.depart_pos_m) / grid.settings.ego.v_ref_mps
+    human = grid.settings.human
+    human_t = (human_s - human.depart_pos_m) / human.v_ref_before_mps
+    assert ego_t - human_t == pytest.approx(1.0, abs=0.05)
     osm = load_scenario("osm_crossing")
     assert osm.ego_conflict.s_conflict_m == pytest.approx(440.34, abs=TOL_M)
     assert osm.human_conflict is not None

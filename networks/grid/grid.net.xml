@@ -7,8 +7,8 @@
         <grid value="true"/>
         <grid.x-number value="5"/>
         <grid.y-number value="3"/>
-        <grid.x-length value="60"/>
-        <grid.y-length value="150"/>
+        <grid.x-length value="80"/>
+        <grid.y-length value="170"/>
     </grid_network>
 
     <output>
@@ -34,7 +34,7 @@
 
 <net version="1.20" junctionCornerDetail="5" limitTurnSpeed="5.50" xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/net_file.xsd">
 
-    <location netOffset="0.00,0.00" convBoundary="0.00,0.00,240.00,300.00" origBoundary="0.00,0.00,240.00,300.00" projParameter="!"/>
+    <location netOffset="0.00,0.00" convBoundary="0.00,0.00,320.00,340.00" origBoundary="0.00,0.00,320.00,340.00" projParameter="!"/>
 
     <edge id=":A0_0" function="internal">
         <lane id=":A0_0_0" index="0" speed="8.96" length="18.06" width="3.20" shape="-4.80,6.40 -4.10,1.50 -2.00,-2.00 1.50,-4.10 6.40,-4.80"/>
@@ -45,527 +45,527 @@
         <lane id=":A0_2_1" index="1" speed="6.08" length="7.74" width="3.20" shape="6.40,1.60 4.30,1.90 2.80,2.80 1.90,4.30 1.60,6.40"/>
     </edge>
     <edge id=":A1_0" function="internal">
-        <lane id=":A1_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="-4.80,160.40 -4.80,139.60"/>
-        <lane id=":A1_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="-1.60,160.40 -1.60,139.60"/>
+        <lane id=":A1_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="-4.80,180.40 -4.80,159.60"/>
+        <lane id=":A1_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="-1.60,180.40 -1.60,159.60"/>
     </edge>
     <edge id=":A1_2" function="internal">
-        <lane id=":A1_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="-1.60,160.40 -0.89,155.44"/>
+        <lane id=":A1_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="-1.60,180.40 -0.89,175.44"/>
     </edge>
     <edge id=":A1_8" function="internal">
-        <lane id=":A1_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="-0.89,155.44 -0.85,155.15 1.40,151.40 5.15,149.15 10.40,148.40"/>
+        <lane id=":A1_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="-0.89,175.44 -0.85,175.15 1.40,171.40 5.15,169.15 10.40,168.40"/>
     </edge>
     <edge id=":A1_3" function="internal">
-        <lane id=":A1_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="10.40,154.80 7.95,155.15 6.20,156.20 5.15,157.95 4.80,160.40"/>
+        <lane id=":A1_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="10.40,174.80 7.95,175.15 6.20,176.20 5.15,177.95 4.80,180.40"/>
     </edge>
     <edge id=":A1_4" function="internal">
-        <lane id=":A1_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="10.40,151.60 5.15,150.85 1.40,148.60 -0.85,144.85 -1.60,139.60"/>
+        <lane id=":A1_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="10.40,171.60 5.15,170.85 1.40,168.60 -0.85,164.85 -1.60,159.60"/>
     </edge>
     <edge id=":A1_5" function="internal">
-        <lane id=":A1_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="4.80,139.60 5.15,142.05 6.20,143.80 7.95,144.85 10.40,145.20"/>
+        <lane id=":A1_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="4.80,159.60 5.15,162.05 6.20,163.80 7.95,164.85 10.40,165.20"/>
     </edge>
     <edge id=":A1_6" function="internal">
-        <lane id=":A1_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="4.80,139.60 4.80,160.40"/>
-        <lane id=":A1_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="1.60,139.60 1.60,160.40"/>
+        <lane id=":A1_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="4.80,159.60 4.80,180.40"/>
+        <lane id=":A1_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="1.60,159.60 1.60,180.40"/>
     </edge>
     <edge id=":A2_0" function="internal">
-        <lane id=":A2_0_0" index="0" speed="8.96" length="18.06" width="3.20" shape="6.40,304.80 1.50,304.10 -2.00,302.00 -4.10,298.50 -4.80,293.60"/>
-        <lane id=":A2_0_1" index="1" speed="7.66" length="12.90" width="3.20" shape="6.40,301.60 2.90,301.10 0.40,299.60 -1.10,297.10 -1.60,293.60"/>
+        <lane id=":A2_0_0" index="0" speed="8.96" length="18.06" width="3.20" shape="6.40,344.80 1.50,344.10 -2.00,342.00 -4.10,338.50 -4.80,333.60"/>
+        <lane id=":A2_0_1" index="1" speed="7.66" length="12.90" width="3.20" shape="6.40,341.60 2.90,341.10 0.40,339.60 -1.10,337.10 -1.60,333.60"/>
     </edge>
     <edge id=":A2_2" function="internal">
-        <lane id=":A2_2_0" index="0" speed="3.90" length="2.58" width="3.20" shape="4.80,293.60 4.90,294.30 5.20,294.80 5.70,295.10 6.40,295.20"/>
-        <lane id=":A2_2_1" index="1" speed="6.08" length="7.74" width="3.20" shape="1.60,293.60 1.90,295.70 2.80,297.20 4.30,298.10 6.40,298.40"/>
+        <lane id=":A2_2_0" index="0" speed="3.90" length="2.58" width="3.20" shape="4.80,333.60 4.90,334.30 5.20,334.80 5.70,335.10 6.40,335.20"/>
+        <lane id=":A2_2_1" index="1" speed="6.08" length="7.74" width="3.20" shape="1.60,333.60 1.90,335.70 2.80,337.20 4.30,338.10 6.40,338.40"/>
     </edge>
     <edge id=":B0_0" function="internal">
-        <lane id=":B0_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="55.20,10.40 54.85,7.95 53.80,6.20 52.05,5.15 49.60,4.80"/>
+        <lane id=":B0_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="75.20,10.40 74.85,7.95 73.80,6.20 72.05,5.15 69.60,4.80"/>
     </edge>
     <edge id=":B0_1" function="internal">
-        <lane id=":B0_1_0" index="0" speed="9.26" length="19.35" width="3.20" shape="58.40,10.40 59.15,5.15 61.40,1.40 65.15,-0.85 70.40,-1.60"/>
+        <lane id=":B0_1_0" index="0" speed="9.26" length="19.35" width="3.20" shape="78.40,10.40 79.15,5.15 81.40,1.40 85.15,-0.85 90.40,-1.60"/>
     </edge>
     <edge id=":B0_2" function="internal">
-        <lane id=":B0_2_0" index="0" speed="6.51" length="9.03" width="3.20" shape="70.40,4.80 67.95,5.15 66.20,6.20 65.15,7.95 64.80,10.40"/>
+        <lane id=":B0_2_0" index="0" speed="6.51" length="9.03" width="3.20" shape="90.40,4.80 87.95,5.15 86.20,6.20 85.15,7.95 84.80,10.40"/>
     </edge>
     <edge id=":B0_3" function="internal">
-        <lane id=":B0_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="70.40,4.80 49.60,4.80"/>
-        <lane id=":B0_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="70.40,1.60 49.60,1.60"/>
+        <lane id=":B0_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="90.40,4.80 69.60,4.80"/>
+        <lane id=":B0_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="90.40,1.60 69.60,1.60"/>
     </edge>
     <edge id=":B0_5" function="internal">
-        <lane id=":B0_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="49.60,-4.80 70.40,-4.80"/>
-        <lane id=":B0_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="49.60,-1.60 70.40,-1.60"/>
+        <lane id=":B0_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="69.60,-4.80 90.40,-4.80"/>
+        <lane id=":B0_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="69.60,-1.60 90.40,-1.60"/>
     </edge>
     <edge id=":B0_7" function="internal">
-        <lane id=":B0_7_0" index="0" speed="9.26" length="5.01" width="3.20" shape="49.60,-1.60 54.56,-0.89"/>
+        <lane id=":B0_7_0" index="0" speed="9.26" length="5.01" width="3.20" shape="69.60,-1.60 74.56,-0.89"/>
     </edge>
     <edge id=":B0_8" function="internal">
-        <lane id=":B0_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="54.56,-0.89 54.85,-0.85 58.60,1.40 60.85,5.15 61.60,10.40"/>
+        <lane id=":B0_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="74.56,-0.89 74.85,-0.85 78.60,1.40 80.85,5.15 81.60,10.40"/>
     </edge>
     <edge id=":B1_0" function="internal">
-        <lane id=":B1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="55.20,160.40 54.85,157.95 53.80,156.20 52.05,155.15 49.60,154.80"/>
+        <lane id=":B1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="75.20,180.40 74.85,177.95 73.80,176.20 72.05,175.15 69.60,174.80"/>
     </edge>
     <edge id=":B1_1" function="internal">
-        <lane id=":B1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="55.20,160.40 55.20,139.60"/>
-        <lane id=":B1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="58.40,160.40 58.40,139.60"/>
+        <lane id=":B1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="75.20,180.40 75.20,159.60"/>
+        <lane id=":B1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="78.40,180.40 78.40,159.60"/>
     </edge>
     <edge id=":B1_3" function="internal">
-        <lane id=":B1_3_0" index="0" speed="9.26" length="5.01" width="3.20" shape="58.40,160.40 59.11,155.44"/>
+        <lane id=":B1_3_0" index="0" speed="9.26" length="5.01" width="3.20" shape="78.40,180.40 79.11,175.44"/>
     </edge>
     <edge id=":B1_16" function="internal">
-        <lane id=":B1_16_0" index="0" speed="9.26" length="14.34" width="3.20" shape="59.11,155.44 59.15,155.15 61.40,151.40 65.15,149.15 70.40,148.40"/>
+        <lane id=":B1_16_0" index="0" speed="9.26" length="14.34" width="3.20" shape="79.11,175.44 79.15,175.15 81.40,171.40 85.15,169.15 90.40,168.40"/>
     </edge>
     <edge id=":B1_4" function="internal">
-        <lane id=":B1_4_0" index="0" speed="6.51" length="9.03" width="3.20" shape="70.40,154.80 67.95,155.15 66.20,156.20 65.15,157.95 64.80,160.40"/>
+        <lane id=":B1_4_0" index="0" speed="6.51" length="9.03" width="3.20" shape="90.40,174.80 87.95,175.15 86.20,176.20 85.15,177.95 84.80,180.40"/>
     </edge>
     <edge id=":B1_5" function="internal">
-        <lane id=":B1_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="70.40,154.80 49.60,154.80"/>
-        <lane id=":B1_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="70.40,151.60 49.60,151.60"/>
+        <lane id=":B1_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="90.40,174.80 69.60,174.80"/>
+        <lane id=":B1_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="90.40,171.60 69.60,171.60"/>
     </edge>
     <edge id=":B1_7" function="internal">
-        <lane id=":B1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="70.40,151.60 65.15,150.85 61.40,148.60 59.15,144.85 58.40,139.60"/>
+        <lane id=":B1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="90.40,171.60 85.15,170.85 81.40,168.60 79.15,164.85 78.40,159.60"/>
     </edge>
     <edge id=":B1_8" function="internal">
-        <lane id=":B1_8_0" index="0" speed="6.51" length="9.03" width="3.20" shape="64.80,139.60 65.15,142.05 66.20,143.80 67.95,144.85 70.40,145.20"/>
+        <lane id=":B1_8_0" index="0" speed="6.51" length="9.03" width="3.20" shape="84.80,159.60 85.15,162.05 86.20,163.80 87.95,164.85 90.40,165.20"/>
     </edge>
     <edge id=":B1_9" function="internal">
-        <lane id=":B1_9_0" index="0" speed="13.89" length="20.80" width="3.20" shape="64.80,139.60 64.80,160.40"/>
-        <lane id=":B1_9_1" index="1" speed="13.89" length="20.80" width="3.20" shape="61.60,139.60 61.60,160.40"/>
+        <lane id=":B1_9_0" index="0" speed="13.89" length="20.80" width="3.20" shape="84.80,159.60 84.80,180.40"/>
+        <lane id=":B1_9_1" index="1" speed="13.89" length="20.80" width="3.20" shape="81.60,159.60 81.60,180.40"/>
     </edge>
     <edge id=":B1_11" function="internal">
-        <lane id=":B1_11_0" index="0" speed="9.26" length="5.01" width="3.20" shape="61.60,139.60 60.89,144.56"/>
+        <lane id=":B1_11_0" index="0" speed="9.26" length="5.01" width="3.20" shape="81.60,159.60 80.89,164.56"/>
     </edge>
     <edge id=":B1_17" function="internal">
-        <lane id=":B1_17_0" index="0" speed="9.26" length="14.34" width="3.20" shape="60.89,144.56 60.85,144.85 58.60,148.60 54.85,150.85 49.60,151.60"/>
+        <lane id=":B1_17_0" index="0" speed="9.26" length="14.34" width="3.20" shape="80.89,164.56 80.85,164.85 78.60,168.60 74.85,170.85 69.60,171.60"/>
     </edge>
     <edge id=":B1_12" function="internal">
-        <lane id=":B1_12_0" index="0" speed="6.51" length="9.03" width="3.20" shape="49.60,145.20 52.05,144.85 53.80,143.80 54.85,142.05 55.20,139.60"/>
+        <lane id=":B1_12_0" index="0" speed="6.51" length="9.03" width="3.20" shape="69.60,165.20 72.05,164.85 73.80,163.80 74.85,162.05 75.20,159.60"/>
     </edge>
     <edge id=":B1_13" function="internal">
-        <lane id=":B1_13_0" index="0" speed="13.89" length="20.80" width="3.20" shape="49.60,145.20 70.40,145.20"/>
-        <lane id=":B1_13_1" index="1" speed="13.89" length="20.80" width="3.20" shape="49.60,148.40 70.40,148.40"/>
+        <lane id=":B1_13_0" index="0" speed="13.89" length="20.80" width="3.20" shape="69.60,165.20 90.40,165.20"/>
+        <lane id=":B1_13_1" index="1" speed="13.89" length="20.80" width="3.20" shape="69.60,168.40 90.40,168.40"/>
     </edge>
     <edge id=":B1_15" function="internal">
-        <lane id=":B1_15_0" index="0" speed="9.26" length="19.35" width="3.20" shape="49.60,148.40 54.85,149.15 58.60,151.40 60.85,155.15 61.60,160.40"/>
+        <lane id=":B1_15_0" index="0" speed="9.26" length="19.35" width="3.20" shape="69.60,168.40 74.85,169.15 78.60,171.40 80.85,175.15 81.60,180.40"/>
     </edge>
     <edge id=":B2_0" function="internal">
-        <lane id=":B2_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="70.40,304.80 49.60,304.80"/>
-        <lane id=":B2_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="70.40,301.60 49.60,301.60"/>
+        <lane id=":B2_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="90.40,344.80 69.60,344.80"/>
+        <lane id=":B2_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="90.40,341.60 69.60,341.60"/>
     </edge>
     <edge id=":B2_2" function="internal">
-        <lane id=":B2_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="70.40,301.60 65.44,300.89"/>
+        <lane id=":B2_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="90.40,341.60 85.44,340.89"/>
     </edge>
     <edge id=":B2_8" function="internal">
-        <lane id=":B2_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="65.44,300.89 65.15,300.85 61.40,298.60 59.15,294.85 58.40,289.60"/>
+        <lane id=":B2_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="85.44,340.89 85.15,340.85 81.40,338.60 79.15,334.85 78.40,329.60"/>
     </edge>
     <edge id=":B2_3" function="internal">
-        <lane id=":B2_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="64.80,289.60 65.15,292.05 66.20,293.80 67.95,294.85 70.40,295.20"/>
+        <lane id=":B2_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="84.80,329.60 85.15,332.05 86.20,333.80 87.95,334.85 90.40,335.20"/>
     </edge>
     <edge id=":B2_4" function="internal">
-        <lane id=":B2_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="61.60,289.60 60.85,294.85 58.60,298.60 54.85,300.85 49.60,301.60"/>
+        <lane id=":B2_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="81.60,329.60 80.85,334.85 78.60,338.60 74.85,340.85 69.60,341.60"/>
     </edge>
     <edge id=":B2_5" function="internal">
-        <lane id=":B2_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="49.60,295.20 52.05,294.85 53.80,293.80 54.85,292.05 55.20,289.60"/>
+        <lane id=":B2_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="69.60,335.20 72.05,334.85 73.80,333.80 74.85,332.05 75.20,329.60"/>
     </edge>
     <edge id=":B2_6" function="internal">
-        <lane id=":B2_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="49.60,295.20 70.40,295.20"/>
-        <lane id=":B2_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="49.60,298.40 70.40,298.40"/>
+        <lane id=":B2_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="69.60,335.20 90.40,335.20"/>
+        <lane id=":B2_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="69.60,338.40 90.40,338.40"/>
     </edge>
     <edge id=":C0_0" function="internal">
-        <lane id=":C0_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="115.20,10.40 114.85,7.95 113.80,6.20 112.05,5.15 109.60,4.80"/>
+        <lane id=":C0_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="155.20,10.40 154.85,7.95 153.80,6.20 152.05,5.15 149.60,4.80"/>
     </edge>
     <edge id=":C0_1" function="internal">
-        <lane id=":C0_1_0" index="0" speed="9.26" length="19.35" width="3.20" shape="118.40,10.40 119.15,5.15 121.40,1.40 125.15,-0.85 130.40,-1.60"/>
+        <lane id=":C0_1_0" index="0" speed="9.26" length="19.35" width="3.20" shape="158.40,10.40 159.15,5.15 161.40,1.40 165.15,-0.85 170.40,-1.60"/>
     </edge>
     <edge id=":C0_2" function="internal">
-        <lane id=":C0_2_0" index="0" speed="6.51" length="9.03" width="3.20" shape="130.40,4.80 127.95,5.15 126.20,6.20 125.15,7.95 124.80,10.40"/>
+        <lane id=":C0_2_0" index="0" speed="6.51" length="9.03" width="3.20" shape="170.40,4.80 167.95,5.15 166.20,6.20 165.15,7.95 164.80,10.40"/>
     </edge>
     <edge id=":C0_3" function="internal">
-        <lane id=":C0_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="130.40,4.80 109.60,4.80"/>
-        <lane id=":C0_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="130.40,1.60 109.60,1.60"/>
+        <lane id=":C0_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="170.40,4.80 149.60,4.80"/>
+        <lane id=":C0_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="170.40,1.60 149.60,1.60"/>
     </edge>
     <edge id=":C0_5" function="internal">
-        <lane id=":C0_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="109.60,-4.80 130.40,-4.80"/>
-        <lane id=":C0_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="109.60,-1.60 130.40,-1.60"/>
+        <lane id=":C0_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="149.60,-4.80 170.40,-4.80"/>
+        <lane id=":C0_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="149.60,-1.60 170.40,-1.60"/>
     </edge>
     <edge id=":C0_7" function="internal">
-        <lane id=":C0_7_0" index="0" speed="9.26" length="5.01" width="3.20" shape="109.60,-1.60 114.56,-0.89"/>
+        <lane id=":C0_7_0" index="0" speed="9.26" length="5.01" width="3.20" shape="149.60,-1.60 154.56,-0.89"/>
     </edge>
     <edge id=":C0_8" function="internal">
-        <lane id=":C0_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="114.56,-0.89 114.85,-0.85 118.60,1.40 120.85,5.15 121.60,10.40"/>
+        <lane id=":C0_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="154.56,-0.89 154.85,-0.85 158.60,1.40 160.85,5.15 161.60,10.40"/>
     </edge>
     <edge id=":C1_0" function="internal">
-        <lane id=":C1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="115.20,160.40 114.85,157.95 113.80,156.20 112.05,155.15 109.60,154.80"/>
+        <lane id=":C1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="155.20,180.40 154.85,177.95 153.80,176.20 152.05,175.15 149.60,174.80"/>
     </edge>
     <edge id=":C1_1" function="internal">
-        <lane id=":C1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="115.20,160.40 115.20,139.60"/>
-        <lane id=":C1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="118.40,160.40 118.40,139.60"/>
+        <lane id=":C1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="155.20,180.40 155.20,159.60"/>
+        <lane id=":C1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="158.40,180.40 158.40,159.60"/>
     </edge>
     <edge id=":C1_3" function="internal">
-        <lane id=":C1_3_0" index="0" speed="9.26" length="5.01" width="3.20" shape="118.40,160.40 119.11,155.44"/>
+        <lane id=":C1_3_0" index="0" speed="9.26" length="5.01" width="3.20" shape="158.40,180.40 159.11,175.44"/>
     </edge>
     <edge id=":C1_16" function="internal">
-        <lane id=":C1_16_0" index="0" speed="9.26" length="14.34" width="3.20" shape="119.11,155.44 119.15,155.15 121.40,151.40 125.15,149.15 130.40,148.40"/>
+        <lane id=":C1_16_0" index="0" speed="9.26" length="14.34" width="3.20" shape="159.11,175.44 159.15,175.15 161.40,171.40 165.15,169.15 170.40,168.40"/>
     </edge>
     <edge id=":C1_4" function="internal">
-        <lane id=":C1_4_0" index="0" speed="6.51" length="9.03" width="3.20" shape="130.40,154.80 127.95,155.15 126.20,156.20 125.15,157.95 124.80,160.40"/>
+        <lane id=":C1_4_0" index="0" speed="6.51" length="9.03" width="3.20" shape="170.40,174.80 167.95,175.15 166.20,176.20 165.15,177.95 164.80,180.40"/>
     </edge>
     <edge id=":C1_5" function="internal">
-        <lane id=":C1_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="130.40,154.80 109.60,154.80"/>
-        <lane id=":C1_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="130.40,151.60 109.60,151.60"/>
+        <lane id=":C1_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="170.40,174.80 149.60,174.80"/>
+        <lane id=":C1_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="170.40,171.60 149.60,171.60"/>
     </edge>
     <edge id=":C1_7" function="internal">
-        <lane id=":C1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="130.40,151.60 125.15,150.85 121.40,148.60 119.15,144.85 118.40,139.60"/>
+        <lane id=":C1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="170.40,171.60 165.15,170.85 161.40,168.60 159.15,164.85 158.40,159.60"/>
     </edge>
     <edge id=":C1_8" function="internal">
-        <lane id=":C1_8_0" index="0" speed="6.51" length="9.03" width="3.20" shape="124.80,139.60 125.15,142.05 126.20,143.80 127.95,144.85 130.40,145.20"/>
+        <lane id=":C1_8_0" index="0" speed="6.51" length="9.03" width="3.20" shape="164.80,159.60 165.15,162.05 166.20,163.80 167.95,164.85 170.40,165.20"/>
     </edge>
     <edge id=":C1_9" function="internal">
-        <lane id=":C1_9_0" index="0" speed="13.89" length="20.80" width="3.20" shape="124.80,139.60 124.80,160.40"/>
-        <lane id=":C1_9_1" index="1" speed="13.89" length="20.80" width="3.20" shape="121.60,139.60 121.60,160.40"/>
+        <lane id=":C1_9_0" index="0" speed="13.89" length="20.80" width="3.20" shape="164.80,159.60 164.80,180.40"/>
+        <lane id=":C1_9_1" index="1" speed="13.89" length="20.80" width="3.20" shape="161.60,159.60 161.60,180.40"/>
     </edge>
     <edge id=":C1_11" function="internal">
-        <lane id=":C1_11_0" index="0" speed="9.26" length="5.01" width="3.20" shape="121.60,139.60 120.89,144.56"/>
+        <lane id=":C1_11_0" index="0" speed="9.26" length="5.01" width="3.20" shape="161.60,159.60 160.89,164.56"/>
     </edge>
     <edge id=":C1_17" function="internal">
-        <lane id=":C1_17_0" index="0" speed="9.26" length="14.34" width="3.20" shape="120.89,144.56 120.85,144.85 118.60,148.60 114.85,150.85 109.60,151.60"/>
+        <lane id=":C1_17_0" index="0" speed="9.26" length="14.34" width="3.20" shape="160.89,164.56 160.85,164.85 158.60,168.60 154.85,170.85 149.60,171.60"/>
     </edge>
     <edge id=":C1_12" function="internal">
-        <lane id=":C1_12_0" index="0" speed="6.51" length="9.03" width="3.20" shape="109.60,145.20 112.05,144.85 113.80,143.80 114.85,142.05 115.20,139.60"/>
+        <lane id=":C1_12_0" index="0" speed="6.51" length="9.03" width="3.20" shape="149.60,165.20 152.05,164.85 153.80,163.80 154.85,162.05 155.20,159.60"/>
     </edge>
     <edge id=":C1_13" function="internal">
-        <lane id=":C1_13_0" index="0" speed="13.89" length="20.80" width="3.20" shape="109.60,145.20 130.40,145.20"/>
-        <lane id=":C1_13_1" index="1" speed="13.89" length="20.80" width="3.20" shape="109.60,148.40 130.40,148.40"/>
+        <lane id=":C1_13_0" index="0" speed="13.89" length="20.80" width="3.20" shape="149.60,165.20 170.40,165.20"/>
+        <lane id=":C1_13_1" index="1" speed="13.89" length="20.80" width="3.20" shape="149.60,168.40 170.40,168.40"/>
     </edge>
     <edge id=":C1_15" function="internal">
-        <lane id=":C1_15_0" index="0" speed="9.26" length="19.35" width="3.20" shape="109.60,148.40 114.85,149.15 118.60,151.40 120.85,155.15 121.60,160.40"/>
+        <lane id=":C1_15_0" index="0" speed="9.26" length="19.35" width="3.20" shape="149.60,168.40 154.85,169.15 158.60,171.40 160.85,175.15 161.60,180.40"/>
     </edge>
     <edge id=":C2_0" function="internal">
-        <lane id=":C2_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="130.40,304.80 109.60,304.80"/>
-        <lane id=":C2_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="130.40,301.60 109.60,301.60"/>
+        <lane id=":C2_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="170.40,344.80 149.60,344.80"/>
+        <lane id=":C2_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="170.40,341.60 149.60,341.60"/>
     </edge>
     <edge id=":C2_2" function="internal">
-        <lane id=":C2_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="130.40,301.60 125.44,300.89"/>
+        <lane id=":C2_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="170.40,341.60 165.44,340.89"/>
     </edge>
     <edge id=":C2_8" function="internal">
-        <lane id=":C2_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="125.44,300.89 125.15,300.85 121.40,298.60 119.15,294.85 118.40,289.60"/>
+        <lane id=":C2_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="165.44,340.89 165.15,340.85 161.40,338.60 159.15,334.85 158.40,329.60"/>
     </edge>
     <edge id=":C2_3" function="internal">
-        <lane id=":C2_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="124.80,289.60 125.15,292.05 126.20,293.80 127.95,294.85 130.40,295.20"/>
+        <lane id=":C2_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="164.80,329.60 165.15,332.05 166.20,333.80 167.95,334.85 170.40,335.20"/>
     </edge>
     <edge id=":C2_4" function="internal">
-        <lane id=":C2_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="121.60,289.60 120.85,294.85 118.60,298.60 114.85,300.85 109.60,301.60"/>
+        <lane id=":C2_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="161.60,329.60 160.85,334.85 158.60,338.60 154.85,340.85 149.60,341.60"/>
     </edge>
     <edge id=":C2_5" function="internal">
-        <lane id=":C2_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="109.60,295.20 112.05,294.85 113.80,293.80 114.85,292.05 115.20,289.60"/>
+        <lane id=":C2_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="149.60,335.20 152.05,334.85 153.80,333.80 154.85,332.05 155.20,329.60"/>
     </edge>
     <edge id=":C2_6" function="internal">
-        <lane id=":C2_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="109.60,295.20 130.40,295.20"/>
-        <lane id=":C2_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="109.60,298.40 130.40,298.40"/>
+        <lane id=":C2_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="149.60,335.20 170.40,335.20"/>
+        <lane id=":C2_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="149.60,338.40 170.40,338.40"/>
     </edge>
     <edge id=":D0_0" function="internal">
-        <lane id=":D0_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="175.20,10.40 174.85,7.95 173.80,6.20 172.05,5.15 169.60,4.80"/>
+        <lane id=":D0_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="235.20,10.40 234.85,7.95 233.80,6.20 232.05,5.15 229.60,4.80"/>
     </edge>
     <edge id=":D0_1" function="internal">
-        <lane id=":D0_1_0" index="0" speed="9.26" length="19.35" width="3.20" shape="178.40,10.40 179.15,5.15 181.40,1.40 185.15,-0.85 190.40,-1.60"/>
+        <lane id=":D0_1_0" index="0" speed="9.26" length="19.35" width="3.20" shape="238.40,10.40 239.15,5.15 241.40,1.40 245.15,-0.85 250.40,-1.60"/>
     </edge>
     <edge id=":D0_2" function="internal">
-        <lane id=":D0_2_0" index="0" speed="6.51" length="9.03" width="3.20" shape="190.40,4.80 187.95,5.15 186.20,6.20 185.15,7.95 184.80,10.40"/>
+        <lane id=":D0_2_0" index="0" speed="6.51" length="9.03" width="3.20" shape="250.40,4.80 247.95,5.15 246.20,6.20 245.15,7.95 244.80,10.40"/>
     </edge>
     <edge id=":D0_3" function="internal">
-        <lane id=":D0_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="190.40,4.80 169.60,4.80"/>
-        <lane id=":D0_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="190.40,1.60 169.60,1.60"/>
+        <lane id=":D0_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="250.40,4.80 229.60,4.80"/>
+        <lane id=":D0_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="250.40,1.60 229.60,1.60"/>
     </edge>
     <edge id=":D0_5" function="internal">
-        <lane id=":D0_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="169.60,-4.80 190.40,-4.80"/>
-        <lane id=":D0_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="169.60,-1.60 190.40,-1.60"/>
+        <lane id=":D0_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="229.60,-4.80 250.40,-4.80"/>
+        <lane id=":D0_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="229.60,-1.60 250.40,-1.60"/>
     </edge>
     <edge id=":D0_7" function="internal">
-        <lane id=":D0_7_0" index="0" speed="9.26" length="5.01" width="3.20" shape="169.60,-1.60 174.56,-0.89"/>
+        <lane id=":D0_7_0" index="0" speed="9.26" length="5.01" width="3.20" shape="229.60,-1.60 234.56,-0.89"/>
     </edge>
     <edge id=":D0_8" function="internal">
-        <lane id=":D0_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="174.56,-0.89 174.85,-0.85 178.60,1.40 180.85,5.15 181.60,10.40"/>
+        <lane id=":D0_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="234.56,-0.89 234.85,-0.85 238.60,1.40 240.85,5.15 241.60,10.40"/>
     </edge>
     <edge id=":D1_0" function="internal">
-        <lane id=":D1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="175.20,160.40 174.85,157.95 173.80,156.20 172.05,155.15 169.60,154.80"/>
+        <lane id=":D1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="235.20,180.40 234.85,177.95 233.80,176.20 232.05,175.15 229.60,174.80"/>
     </edge>
     <edge id=":D1_1" function="internal">
-        <lane id=":D1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="175.20,160.40 175.20,139.60"/>
-        <lane id=":D1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="178.40,160.40 178.40,139.60"/>
+        <lane id=":D1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="235.20,180.40 235.20,159.60"/>
+        <lane id=":D1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="238.40,180.40 238.40,159.60"/>
     </edge>
     <edge id=":D1_3" function="internal">
-        <lane id=":D1_3_0" index="0" speed="9.26" length="5.01" width="3.20" shape="178.40,160.40 179.11,155.44"/>
+        <lane id=":D1_3_0" index="0" speed="9.26" length="5.01" width="3.20" shape="238.40,180.40 239.11,175.44"/>
     </edge>
     <edge id=":D1_16" function="internal">
-        <lane id=":D1_16_0" index="0" speed="9.26" length="14.34" width="3.20" shape="179.11,155.44 179.15,155.15 181.40,151.40 185.15,149.15 190.40,148.40"/>
+        <lane id=":D1_16_0" index="0" speed="9.26" length="14.34" width="3.20" shape="239.11,175.44 239.15,175.15 241.40,171.40 245.15,169.15 250.40,168.40"/>
     </edge>
     <edge id=":D1_4" function="internal">
-        <lane id=":D1_4_0" index="0" speed="6.51" length="9.03" width="3.20" shape="190.40,154.80 187.95,155.15 186.20,156.20 185.15,157.95 184.80,160.40"/>
+        <lane id=":D1_4_0" index="0" speed="6.51" length="9.03" width="3.20" shape="250.40,174.80 247.95,175.15 246.20,176.20 245.15,177.95 244.80,180.40"/>
     </edge>
     <edge id=":D1_5" function="internal">
-        <lane id=":D1_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="190.40,154.80 169.60,154.80"/>
-        <lane id=":D1_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="190.40,151.60 169.60,151.60"/>
+        <lane id=":D1_5_0" index="0" speed="13.89" length="20.80" width="3.20" shape="250.40,174.80 229.60,174.80"/>
+        <lane id=":D1_5_1" index="1" speed="13.89" length="20.80" width="3.20" shape="250.40,171.60 229.60,171.60"/>
     </edge>
     <edge id=":D1_7" function="internal">
-        <lane id=":D1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="190.40,151.60 185.15,150.85 181.40,148.60 179.15,144.85 178.40,139.60"/>
+        <lane id=":D1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="250.40,171.60 245.15,170.85 241.40,168.60 239.15,164.85 238.40,159.60"/>
     </edge>
     <edge id=":D1_8" function="internal">
-        <lane id=":D1_8_0" index="0" speed="6.51" length="9.03" width="3.20" shape="184.80,139.60 185.15,142.05 186.20,143.80 187.95,144.85 190.40,145.20"/>
+        <lane id=":D1_8_0" index="0" speed="6.51" length="9.03" width="3.20" shape="244.80,159.60 245.15,162.05 246.20,163.80 247.95,164.85 250.40,165.20"/>
     </edge>
     <edge id=":D1_9" function="internal">
-        <lane id=":D1_9_0" index="0" speed="13.89" length="20.80" width="3.20" shape="184.80,139.60 184.80,160.40"/>
-        <lane id=":D1_9_1" index="1" speed="13.89" length="20.80" width="3.20" shape="181.60,139.60 181.60,160.40"/>
+        <lane id=":D1_9_0" index="0" speed="13.89" length="20.80" width="3.20" shape="244.80,159.60 244.80,180.40"/>
+        <lane id=":D1_9_1" index="1" speed="13.89" length="20.80" width="3.20" shape="241.60,159.60 241.60,180.40"/>
     </edge>
     <edge id=":D1_11" function="internal">
-        <lane id=":D1_11_0" index="0" speed="9.26" length="5.01" width="3.20" shape="181.60,139.60 180.89,144.56"/>
+        <lane id=":D1_11_0" index="0" speed="9.26" length="5.01" width="3.20" shape="241.60,159.60 240.89,164.56"/>
     </edge>
     <edge id=":D1_17" function="internal">
-        <lane id=":D1_17_0" index="0" speed="9.26" length="14.34" width="3.20" shape="180.89,144.56 180.85,144.85 178.60,148.60 174.85,150.85 169.60,151.60"/>
+        <lane id=":D1_17_0" index="0" speed="9.26" length="14.34" width="3.20" shape="240.89,164.56 240.85,164.85 238.60,168.60 234.85,170.85 229.60,171.60"/>
     </edge>
     <edge id=":D1_12" function="internal">
-        <lane id=":D1_12_0" index="0" speed="6.51" length="9.03" width="3.20" shape="169.60,145.20 172.05,144.85 173.80,143.80 174.85,142.05 175.20,139.60"/>
+        <lane id=":D1_12_0" index="0" speed="6.51" length="9.03" width="3.20" shape="229.60,165.20 232.05,164.85 233.80,163.80 234.85,162.05 235.20,159.60"/>
     </edge>
     <edge id=":D1_13" function="internal">
-        <lane id=":D1_13_0" index="0" speed="13.89" length="20.80" width="3.20" shape="169.60,145.20 190.40,145.20"/>
-        <lane id=":D1_13_1" index="1" speed="13.89" length="20.80" width="3.20" shape="169.60,148.40 190.40,148.40"/>
+        <lane id=":D1_13_0" index="0" speed="13.89" length="20.80" width="3.20" shape="229.60,165.20 250.40,165.20"/>
+        <lane id=":D1_13_1" index="1" speed="13.89" length="20.80" width="3.20" shape="229.60,168.40 250.40,168.40"/>
     </edge>
     <edge id=":D1_15" function="internal">
-        <lane id=":D1_15_0" index="0" speed="9.26" length="19.35" width="3.20" shape="169.60,148.40 174.85,149.15 178.60,151.40 180.85,155.15 181.60,160.40"/>
+        <lane id=":D1_15_0" index="0" speed="9.26" length="19.35" width="3.20" shape="229.60,168.40 234.85,169.15 238.60,171.40 240.85,175.15 241.60,180.40"/>
     </edge>
     <edge id=":D2_0" function="internal">
-        <lane id=":D2_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="190.40,304.80 169.60,304.80"/>
-        <lane id=":D2_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="190.40,301.60 169.60,301.60"/>
+        <lane id=":D2_0_0" index="0" speed="13.89" length="20.80" width="3.20" shape="250.40,344.80 229.60,344.80"/>
+        <lane id=":D2_0_1" index="1" speed="13.89" length="20.80" width="3.20" shape="250.40,341.60 229.60,341.60"/>
     </edge>
     <edge id=":D2_2" function="internal">
-        <lane id=":D2_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="190.40,301.60 185.44,300.89"/>
+        <lane id=":D2_2_0" index="0" speed="9.26" length="5.01" width="3.20" shape="250.40,341.60 245.44,340.89"/>
     </edge>
     <edge id=":D2_8" function="internal">
-        <lane id=":D2_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="185.44,300.89 185.15,300.85 181.40,298.60 179.15,294.85 178.40,289.60"/>
+        <lane id=":D2_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="245.44,340.89 245.15,340.85 241.40,338.60 239.15,334.85 238.40,329.60"/>
     </edge>
     <edge id=":D2_3" function="internal">
-        <lane id=":D2_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="184.80,289.60 185.15,292.05 186.20,293.80 187.95,294.85 190.40,295.20"/>
+        <lane id=":D2_3_0" index="0" speed="6.51" length="9.03" width="3.20" shape="244.80,329.60 245.15,332.05 246.20,333.80 247.95,334.85 250.40,335.20"/>
     </edge>
     <edge id=":D2_4" function="internal">
-        <lane id=":D2_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="181.60,289.60 180.85,294.85 178.60,298.60 174.85,300.85 169.60,301.60"/>
+        <lane id=":D2_4_0" index="0" speed="9.26" length="19.35" width="3.20" shape="241.60,329.60 240.85,334.85 238.60,338.60 234.85,340.85 229.60,341.60"/>
     </edge>
     <edge id=":D2_5" function="internal">
-        <lane id=":D2_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="169.60,295.20 172.05,294.85 173.80,293.80 174.85,292.05 175.20,289.60"/>
+        <lane id=":D2_5_0" index="0" speed="6.51" length="9.03" width="3.20" shape="229.60,335.20 232.05,334.85 233.80,333.80 234.85,332.05 235.20,329.60"/>
     </edge>
     <edge id=":D2_6" function="internal">
-        <lane id=":D2_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="169.60,295.20 190.40,295.20"/>
-        <lane id=":D2_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="169.60,298.40 190.40,298.40"/>
+        <lane id=":D2_6_0" index="0" speed="13.89" length="20.80" width="3.20" shape="229.60,335.20 250.40,335.20"/>
+        <lane id=":D2_6_1" index="1" speed="13.89" length="20.80" width="3.20" shape="229.60,338.40 250.40,338.40"/>
     </edge>
     <edge id=":E0_0" function="internal">
-        <lane id=":E0_0_0" index="0" speed="3.90" length="2.58" width="3.20" shape="235.20,6.40 235.10,5.70 234.80,5.20 234.30,4.90 233.60,4.80"/>
-        <lane id=":E0_0_1" index="1" speed="6.08" length="7.74" width="3.20" shape="238.40,6.40 238.10,4.30 237.20,2.80 235.70,1.90 233.60,1.60"/>
+        <lane id=":E0_0_0" index="0" speed="3.90" length="2.58" width="3.20" shape="315.20,6.40 315.10,5.70 314.80,5.20 314.30,4.90 313.60,4.80"/>
+        <lane id=":E0_0_1" index="1" speed="6.08" length="7.74" width="3.20" shape="318.40,6.40 318.10,4.30 317.20,2.80 315.70,1.90 313.60,1.60"/>
     </edge>
     <edge id=":E0_2" function="internal">
-        <lane id=":E0_2_0" index="0" speed="8.96" length="18.06" width="3.20" shape="233.60,-4.80 238.50,-4.10 242.00,-2.00 244.10,1.50 244.80,6.40"/>
-        <lane id=":E0_2_1" index="1" speed="7.66" length="12.90" width="3.20" shape="233.60,-1.60 237.10,-1.10 239.60,0.40 241.10,2.90 241.60,6.40"/>
+        <lane id=":E0_2_0" index="0" speed="8.96" length="18.06" width="3.20" shape="313.60,-4.80 318.50,-4.10 322.00,-2.00 324.10,1.50 324.80,6.40"/>
+        <lane id=":E0_2_1" index="1" speed="7.66" length="12.90" width="3.20" shape="313.60,-1.60 317.10,-1.10 319.60,0.40 321.10,2.90 321.60,6.40"/>
     </edge>
     <edge id=":E1_0" function="internal">
-        <lane id=":E1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="235.20,160.40 234.85,157.95 233.80,156.20 232.05,155.15 229.60,154.80"/>
+        <lane id=":E1_0_0" index="0" speed="6.51" length="9.03" width="3.20" shape="315.20,180.40 314.85,177.95 313.80,176.20 312.05,175.15 309.60,174.80"/>
     </edge>
     <edge id=":E1_1" function="internal">
-        <lane id=":E1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="235.20,160.40 235.20,139.60"/>
-        <lane id=":E1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="238.40,160.40 238.40,139.60"/>
+        <lane id=":E1_1_0" index="0" speed="13.89" length="20.80" width="3.20" shape="315.20,180.40 315.20,159.60"/>
+        <lane id=":E1_1_1" index="1" speed="13.89" length="20.80" width="3.20" shape="318.40,180.40 318.40,159.60"/>
     </edge>
     <edge id=":E1_3" function="internal">
-        <lane id=":E1_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="244.80,139.60 244.80,160.40"/>
-        <lane id=":E1_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="241.60,139.60 241.60,160.40"/>
+        <lane id=":E1_3_0" index="0" speed="13.89" length="20.80" width="3.20" shape="324.80,159.60 324.80,180.40"/>
+        <lane id=":E1_3_1" index="1" speed="13.89" length="20.80" width="3.20" shape="321.60,159.60 321.60,180.40"/>
     </edge>
     <edge id=":E1_5" function="internal">
-        <lane id=":E1_5_0" index="0" speed="9.26" length="5.01" width="3.20" shape="241.60,139.60 240.89,144.56"/>
+        <lane id=":E1_5_0" index="0" speed="9.26" length="5.01" width="3.20" shape="321.60,159.60 320.89,164.56"/>
     </edge>
     <edge id=":E1_8" function="internal">
-        <lane id=":E1_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="240.89,144.56 240.85,144.85 238.60,148.60 234.85,150.85 229.60,151.60"/>
+        <lane id=":E1_8_0" index="0" speed="9.26" length="14.34" width="3.20" shape="320.89,164.56 320.85,164.85 318.60,168.60 314.85,170.85 309.60,171.60"/>
     </edge>
     <edge id=":E1_6" function="internal">
-        <lane id=":E1_6_0" index="0" speed="6.51" length="9.03" width="3.20" shape="229.60,145.20 232.05,144.85 233.80,143.80 234.85,142.05 235.20,139.60"/>
+        <lane id=":E1_6_0" index="0" speed="6.51" length="9.03" width="3.20" shape="309.60,165.20 312.05,164.85 313.80,163.80 314.85,162.05 315.20,159.60"/>
     </edge>
     <edge id=":E1_7" function="internal">
-        <lane id=":E1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="229.60,148.40 234.85,149.15 238.60,151.40 240.85,155.15 241.60,160.40"/>
+        <lane id=":E1_7_0" index="0" speed="9.26" length="19.35" width="3.20" shape="309.60,168.40 314.85,169.15 318.60,171.40 320.85,175.15 321.60,180.40"/>
     </edge>
     <edge id=":E2_0" function="internal">
-        <lane id=":E2_0_0" index="0" speed="8.96" length="18.06" width="3.20" shape="244.80,293.60 244.10,298.50 242.00,302.00 238.50,304.10 233.60,304.80"/>
-        <lane id=":E2_0_1" index="1" speed="7.66" length="12.90" width="3.20" shape="241.60,293.60 241.10,297.10 239.60,299.60 237.10,301.10 233.60,301.60"/>
+        <lane id=":E2_0_0" index="0" speed="8.96" length="18.06" width="3.20" shape="324.80,333.60 324.10,338.50 322.00,342.00 318.50,344.10 313.60,344.80"/>
+        <lane id=":E2_0_1" index="1" speed="7.66" length="12.90" width="3.20" shape="321.60,333.60 321.10,337.10 319.60,339.60 317.10,341.10 313.60,341.60"/>
     </edge>
     <edge id=":E2_2" function="internal">
-        <lane id=":E2_2_0" index="0" speed="3.90" length="2.58" width="3.20" shape="233.60,295.20 234.30,295.10 234.80,294.80 235.10,294.30 235.20,293.60"/>
-        <lane id=":E2_2_1" index="1" speed="6.08" length="7.74" width="3.20" shape="233.60,298.40 235.70,298.10 237.20,297.20 238.10,295.70 238.40,293.60"/>
+        <lane id=":E2_2_0" index="0" speed="3.90" length="2.58" width="3.20" shape="313.60,335.20 314.30,335.10 314.80,334.80 315.10,334.30 315.20,333.60"/>
+        <lane id=":E2_2_1" index="1" speed="6.08" length="7.74" width="3.20" shape="313.60,338.40 315.70,338.10 317.20,337.20 318.10,335.70 318.40,333.60"/>
     </edge>
 
     <edge id="A0A1" from="A0" to="A1" priority="-1">
-        <lane id="A0A1_0" index="0" speed="13.89" length="133.20" width="3.20" shape="4.80,6.40 4.80,139.60"/>
-        <lane id="A0A1_1" index="1" speed="13.89" length="133.20" width="3.20" shape="1.60,6.40 1.60,139.60"/>
+        <lane id="A0A1_0" index="0" speed="13.89" length="153.20" width="3.20" shape="4.80,6.40 4.80,159.60"/>
+        <lane id="A0A1_1" index="1" speed="13.89" length="153.20" width="3.20" shape="1.60,6.40 1.60,159.60"/>
     </edge>
     <edge id="A0B0" from="A0" to="B0" priority="-1">
-        <lane id="A0B0_0" index="0" speed="13.89" length="43.20" width="3.20" shape="6.40,-4.80 49.60,-4.80"/>
-        <lane id="A0B0_1" index="1" speed="13.89" length="43.20" width="3.20" shape="6.40,-1.60 49.60,-1.60"/>
+        <lane id="A0B0_0" index="0" speed="13.89" length="63.20" width="3.20" shape="6.40,-4.80 69.60,-4.80"/>
+        <lane id="A0B0_1" index="1" speed="13.89" length="63.20" width="3.20" shape="6.40,-1.60 69.60,-1.60"/>
     </edge>
     <edge id="A1A0" from="A1" to="A0" priority="-1">
-        <lane id="A1A0_0" index="0" speed="13.89" length="133.20" width="3.20" shape="-4.80,139.60 -4.80,6.40"/>
-        <lane id="A1A0_1" index="1" speed="13.89" length="133.20" width="3.20" shape="-1.60,139.60 -1.60,6.40"/>
+        <lane id="A1A0_0" index="0" speed="13.89" length="153.20" width="3.20" shape="-4.80,159.60 -4.80,6.40"/>
+        <lane id="A1A0_1" index="1" speed="13.89" length="153.20" width="3.20" shape="-1.60,159.60 -1.60,6.40"/>
     </edge>
     <edge id="A1A2" from="A1" to="A2" priority="-1">
-        <lane id="A1A2_0" index="0" speed="13.89" length="133.20" width="3.20" shape="4.80,160.40 4.80,293.60"/>
-        <lane id="A1A2_1" index="1" speed="13.89" length="133.20" width="3.20" shape="1.60,160.40 1.60,293.60"/>
+        <lane id="A1A2_0" index="0" speed="13.89" length="153.20" width="3.20" shape="4.80,180.40 4.80,333.60"/>
+        <lane id="A1A2_1" index="1" speed="13.89" length="153.20" width="3.20" shape="1.60,180.40 1.60,333.60"/>
     </edge>
     <edge id="A1B1" from="A1" to="B1" priority="-1">
-        <lane id="A1B1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="10.40,145.20 49.60,145.20"/>
-        <lane id="A1B1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="10.40,148.40 49.60,148.40"/>
+        <lane id="A1B1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="10.40,165.20 69.60,165.20"/>
+        <lane id="A1B1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="10.40,168.40 69.60,168.40"/>
     </edge>
     <edge id="A2A1" from="A2" to="A1" priority="-1">
-        <lane id="A2A1_0" index="0" speed="13.89" length="133.20" width="3.20" shape="-4.80,293.60 -4.80,160.40"/>
-        <lane id="A2A1_1" index="1" speed="13.89" length="133.20" width="3.20" shape="-1.60,293.60 -1.60,160.40"/>
+        <lane id="A2A1_0" index="0" speed="13.89" length="153.20" width="3.20" shape="-4.80,333.60 -4.80,180.40"/>
+        <lane id="A2A1_1" index="1" speed="13.89" length="153.20" width="3.20" shape="-1.60,333.60 -1.60,180.40"/>
     </edge>
     <edge id="A2B2" from="A2" to="B2" priority="-1">
-        <lane id="A2B2_0" index="0" speed="13.89" length="43.20" width="3.20" shape="6.40,295.20 49.60,295.20"/>
-        <lane id="A2B2_1" index="1" speed="13.89" length="43.20" width="3.20" shape="6.40,298.40 49.60,298.40"/>
+        <lane id="A2B2_0" index="0" speed="13.89" length="63.20" width="3.20" shape="6.40,335.20 69.60,335.20"/>
+        <lane id="A2B2_1" index="1" speed="13.89" length="63.20" width="3.20" shape="6.40,338.40 69.60,338.40"/>
     </edge>
     <edge id="B0A0" from="B0" to="A0" priority="-1">
-        <lane id="B0A0_0" index="0" speed="13.89" length="43.20" width="3.20" shape="49.60,4.80 6.40,4.80"/>
-        <lane id="B0A0_1" index="1" speed="13.89" length="43.20" width="3.20" shape="49.60,1.60 6.40,1.60"/>
+        <lane id="B0A0_0" index="0" speed="13.89" length="63.20" width="3.20" shape="69.60,4.80 6.40,4.80"/>
+        <lane id="B0A0_1" index="1" speed="13.89" length="63.20" width="3.20" shape="69.60,1.60 6.40,1.60"/>
     </edge>
     <edge id="B0B1" from="B0" to="B1" priority="-1">
-        <lane id="B0B1_0" index="0" speed="13.89" length="129.20" width="3.20" shape="64.80,10.40 64.80,139.60"/>
-        <lane id="B0B1_1" index="1" speed="13.89" length="129.20" width="3.20" shape="61.60,10.40 61.60,139.60"/>
+        <lane id="B0B1_0" index="0" speed="13.89" length="149.20" width="3.20" shape="84.80,10.40 84.80,159.60"/>
+        <lane id="B0B1_1" index="1" speed="13.89" length="149.20" width="3.20" shape="81.60,10.40 81.60,159.60"/>
     </edge>
     <edge id="B0C0" from="B0" to="C0" priority="-1">
-        <lane id="B0C0_0" index="0" speed="13.89" length="39.20" width="3.20" shape="70.40,-4.80 109.60,-4.80"/>
-        <lane id="B0C0_1" index="1" speed="13.89" length="39.20" width="3.20" shape="70.40,-1.60 109.60,-1.60"/>
+        <lane id="B0C0_0" index="0" speed="13.89" length="59.20" width="3.20" shape="90.40,-4.80 149.60,-4.80"/>
+        <lane id="B0C0_1" index="1" speed="13.89" length="59.20" width="3.20" shape="90.40,-1.60 149.60,-1.60"/>
     </edge>
     <edge id="B1A1" from="B1" to="A1" priority="-1">
-        <lane id="B1A1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="49.60,154.80 10.40,154.80"/>
-        <lane id="B1A1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="49.60,151.60 10.40,151.60"/>
+        <lane id="B1A1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="69.60,174.80 10.40,174.80"/>
+        <lane id="B1A1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="69.60,171.60 10.40,171.60"/>
     </edge>
     <edge id="B1B0" from="B1" to="B0" priority="-1">
-        <lane id="B1B0_0" index="0" speed="13.89" length="129.20" width="3.20" shape="55.20,139.60 55.20,10.40"/>
-        <lane id="B1B0_1" index="1" speed="13.89" length="129.20" width="3.20" shape="58.40,139.60 58.40,10.40"/>
+        <lane id="B1B0_0" index="0" speed="13.89" length="149.20" width="3.20" shape="75.20,159.60 75.20,10.40"/>
+        <lane id="B1B0_1" index="1" speed="13.89" length="149.20" width="3.20" shape="78.40,159.60 78.40,10.40"/>
     </edge>
     <edge id="B1B2" from="B1" to="B2" priority="-1">
-        <lane id="B1B2_0" index="0" speed="13.89" length="129.20" width="3.20" shape="64.80,160.40 64.80,289.60"/>
-        <lane id="B1B2_1" index="1" speed="13.89" length="129.20" width="3.20" shape="61.60,160.40 61.60,289.60"/>
+        <lane id="B1B2_0" index="0" speed="13.89" length="149.20" width="3.20" shape="84.80,180.40 84.80,329.60"/>
+        <lane id="B1B2_1" index="1" speed="13.89" length="149.20" width="3.20" shape="81.60,180.40 81.60,329.60"/>
     </edge>
     <edge id="B1C1" from="B1" to="C1" priority="-1">
-        <lane id="B1C1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="70.40,145.20 109.60,145.20"/>
-        <lane id="B1C1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="70.40,148.40 109.60,148.40"/>
+        <lane id="B1C1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="90.40,165.20 149.60,165.20"/>
+        <lane id="B1C1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="90.40,168.40 149.60,168.40"/>
     </edge>
     <edge id="B2A2" from="B2" to="A2" priority="-1">
-        <lane id="B2A2_0" index="0" speed="13.89" length="43.20" width="3.20" shape="49.60,304.80 6.40,304.80"/>
-        <lane id="B2A2_1" index="1" speed="13.89" length="43.20" width="3.20" shape="49.60,301.60 6.40,301.60"/>
+        <lane id="B2A2_0" index="0" speed="13.89" length="63.20" width="3.20" shape="69.60,344.80 6.40,344.80"/>
+        <lane id="B2A2_1" index="1" speed="13.89" length="63.20" width="3.20" shape="69.60,341.60 6.40,341.60"/>
     </edge>
     <edge id="B2B1" from="B2" to="B1" priority="-1">
-        <lane id="B2B1_0" index="0" speed="13.89" length="129.20" width="3.20" shape="55.20,289.60 55.20,160.40"/>
-        <lane id="B2B1_1" index="1" speed="13.89" length="129.20" width="3.20" shape="58.40,289.60 58.40,160.40"/>
+        <lane id="B2B1_0" index="0" speed="13.89" length="149.20" width="3.20" shape="75.20,329.60 75.20,180.40"/>
+        <lane id="B2B1_1" index="1" speed="13.89" length="149.20" width="3.20" shape="78.40,329.60 78.40,180.40"/>
     </edge>
     <edge id="B2C2" from="B2" to="C2" priority="-1">
-        <lane id="B2C2_0" index="0" speed="13.89" length="39.20" width="3.20" shape="70.40,295.20 109.60,295.20"/>
-        <lane id="B2C2_1" index="1" speed="13.89" length="39.20" width="3.20" shape="70.40,298.40 109.60,298.40"/>
+        <lane id="B2C2_0" index="0" speed="13.89" length="59.20" width="3.20" shape="90.40,335.20 149.60,335.20"/>
+        <lane id="B2C2_1" index="1" speed="13.89" length="59.20" width="3.20" shape="90.40,338.40 149.60,338.40"/>
     </edge>
     <edge id="C0B0" from="C0" to="B0" priority="-1">
-        <lane id="C0B0_0" index="0" speed="13.89" length="39.20" width="3.20" shape="109.60,4.80 70.40,4.80"/>
-        <lane id="C0B0_1" index="1" speed="13.89" length="39.20" width="3.20" shape="109.60,1.60 70.40,1.60"/>
+        <lane id="C0B0_0" index="0" speed="13.89" length="59.20" width="3.20" shape="149.60,4.80 90.40,4.80"/>
+        <lane id="C0B0_1" index="1" speed="13.89" length="59.20" width="3.20" shape="149.60,1.60 90.40,1.60"/>
     </edge>
     <edge id="C0C1" from="C0" to="C1" priority="-1">
-        <lane id="C0C1_0" index="0" speed="13.89" length="129.20" width="3.20" shape="124.80,10.40 124.80,139.60"/>
-        <lane id="C0C1_1" index="1" speed="13.89" length="129.20" width="3.20" shape="121.60,10.40 121.60,139.60"/>
+        <lane id="C0C1_0" index="0" speed="13.89" length="149.20" width="3.20" shape="164.80,10.40 164.80,159.60"/>
+        <lane id="C0C1_1" index="1" speed="13.89" length="149.20" width="3.20" shape="161.60,10.40 161.60,159.60"/>
     </edge>
     <edge id="C0D0" from="C0" to="D0" priority="-1">
-        <lane id="C0D0_0" index="0" speed="13.89" length="39.20" width="3.20" shape="130.40,-4.80 169.60,-4.80"/>
-        <lane id="C0D0_1" index="1" speed="13.89" length="39.20" width="3.20" shape="130.40,-1.60 169.60,-1.60"/>
+        <lane id="C0D0_0" index="0" speed="13.89" length="59.20" width="3.20" shape="170.40,-4.80 229.60,-4.80"/>
+        <lane id="C0D0_1" index="1" speed="13.89" length="59.20" width="3.20" shape="170.40,-1.60 229.60,-1.60"/>
     </edge>
     <edge id="C1B1" from="C1" to="B1" priority="-1">
-        <lane id="C1B1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="109.60,154.80 70.40,154.80"/>
-        <lane id="C1B1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="109.60,151.60 70.40,151.60"/>
+        <lane id="C1B1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="149.60,174.80 90.40,174.80"/>
+        <lane id="C1B1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="149.60,171.60 90.40,171.60"/>
     </edge>
     <edge id="C1C0" from="C1" to="C0" priority="-1">
-        <lane id="C1C0_0" index="0" speed="13.89" length="129.20" width="3.20" shape="115.20,139.60 115.20,10.40"/>
-        <lane id="C1C0_1" index="1" speed="13.89" length="129.20" width="3.20" shape="118.40,139.60 118.40,10.40"/>
+        <lane id="C1C0_0" index="0" speed="13.89" length="149.20" width="3.20" shape="155.20,159.60 155.20,10.40"/>
+        <lane id="C1C0_1" index="1" speed="13.89" length="149.20" width="3.20" shape="158.40,159.60 158.40,10.40"/>
     </edge>
     <edge id="C1C2" from="C1" to="C2" priority="-1">
-        <lane id="C1C2_0" index="0" speed="13.89" length="129.20" width="3.20" shape="124.80,160.40 124.80,289.60"/>
-        <lane id="C1C2_1" index="1" speed="13.89" length="129.20" width="3.20" shape="121.60,160.40 121.60,289.60"/>
+        <lane id="C1C2_0" index="0" speed="13.89" length="149.20" width="3.20" shape="164.80,180.40 164.80,329.60"/>
+        <lane id="C1C2_1" index="1" speed="13.89" length="149.20" width="3.20" shape="161.60,180.40 161.60,329.60"/>
     </edge>
     <edge id="C1D1" from="C1" to="D1" priority="-1">
-        <lane id="C1D1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="130.40,145.20 169.60,145.20"/>
-        <lane id="C1D1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="130.40,148.40 169.60,148.40"/>
+        <lane id="C1D1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="170.40,165.20 229.60,165.20"/>
+        <lane id="C1D1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="170.40,168.40 229.60,168.40"/>
     </edge>
     <edge id="C2B2" from="C2" to="B2" priority="-1">
-        <lane id="C2B2_0" index="0" speed="13.89" length="39.20" width="3.20" shape="109.60,304.80 70.40,304.80"/>
-        <lane id="C2B2_1" index="1" speed="13.89" length="39.20" width="3.20" shape="109.60,301.60 70.40,301.60"/>
+        <lane id="C2B2_0" index="0" speed="13.89" length="59.20" width="3.20" shape="149.60,344.80 90.40,344.80"/>
+        <lane id="C2B2_1" index="1" speed="13.89" length="59.20" width="3.20" shape="149.60,341.60 90.40,341.60"/>
     </edge>
     <edge id="C2C1" from="C2" to="C1" priority="-1">
-        <lane id="C2C1_0" index="0" speed="13.89" length="129.20" width="3.20" shape="115.20,289.60 115.20,160.40"/>
-        <lane id="C2C1_1" index="1" speed="13.89" length="129.20" width="3.20" shape="118.40,289.60 118.40,160.40"/>
+        <lane id="C2C1_0" index="0" speed="13.89" length="149.20" width="3.20" shape="155.20,329.60 155.20,180.40"/>
+        <lane id="C2C1_1" index="1" speed="13.89" length="149.20" width="3.20" shape="158.40,329.60 158.40,180.40"/>
     </edge>
     <edge id="C2D2" from="C2" to="D2" priority="-1">
-        <lane id="C2D2_0" index="0" speed="13.89" length="39.20" width="3.20" shape="130.40,295.20 169.60,295.20"/>
-        <lane id="C2D2_1" index="1" speed="13.89" length="39.20" width="3.20" shape="130.40,298.40 169.60,298.40"/>
+        <lane id="C2D2_0" index="0" speed="13.89" length="59.20" width="3.20" shape="170.40,335.20 229.60,335.20"/>
+        <lane id="C2D2_1" index="1" speed="13.89" length="59.20" width="3.20" shape="170.40,338.40 229.60,338.40"/>
     </edge>
     <edge id="D0C0" from="D0" to="C0" priority="-1">
-        <lane id="D0C0_0" index="0" speed="13.89" length="39.20" width="3.20" shape="169.60,4.80 130.40,4.80"/>
-        <lane id="D0C0_1" index="1" speed="13.89" length="39.20" width="3.20" shape="169.60,1.60 130.40,1.60"/>
+        <lane id="D0C0_0" index="0" speed="13.89" length="59.20" width="3.20" shape="229.60,4.80 170.40,4.80"/>
+        <lane id="D0C0_1" index="1" speed="13.89" length="59.20" width="3.20" shape="229.60,1.60 170.40,1.60"/>
     </edge>
     <edge id="D0D1" from="D0" to="D1" priority="-1">
-        <lane id="D0D1_0" index="0" speed="13.89" length="129.20" width="3.20" shape="184.80,10.40 184.80,139.60"/>
-        <lane id="D0D1_1" index="1" speed="13.89" length="129.20" width="3.20" shape="181.60,10.40 181.60,139.60"/>
+        <lane id="D0D1_0" index="0" speed="13.89" length="149.20" width="3.20" shape="244.80,10.40 244.80,159.60"/>
+        <lane id="D0D1_1" index="1" speed="13.89" length="149.20" width="3.20" shape="241.60,10.40 241.60,159.60"/>
     </edge>
     <edge id="D0E0" from="D0" to="E0" priority="-1">
-        <lane id="D0E0_0" index="0" speed="13.89" length="43.20" width="3.20" shape="190.40,-4.80 233.60,-4.80"/>
-        <lane id="D0E0_1" index="1" speed="13.89" length="43.20" width="3.20" shape="190.40,-1.60 233.60,-1.60"/>
+        <lane id="D0E0_0" index="0" speed="13.89" length="63.20" width="3.20" shape="250.40,-4.80 313.60,-4.80"/>
+        <lane id="D0E0_1" index="1" speed="13.89" length="63.20" width="3.20" shape="250.40,-1.60 313.60,-1.60"/>
     </edge>
     <edge id="D1C1" from="D1" to="C1" priority="-1">
-        <lane id="D1C1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="169.60,154.80 130.40,154.80"/>
-        <lane id="D1C1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="169.60,151.60 130.40,151.60"/>
+        <lane id="D1C1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="229.60,174.80 170.40,174.80"/>
+        <lane id="D1C1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="229.60,171.60 170.40,171.60"/>
     </edge>
     <edge id="D1D0" from="D1" to="D0" priority="-1">
-        <lane id="D1D0_0" index="0" speed="13.89" length="129.20" width="3.20" shape="175.20,139.60 175.20,10.40"/>
-        <lane id="D1D0_1" index="1" speed="13.89" length="129.20" width="3.20" shape="178.40,139.60 178.40,10.40"/>
+        <lane id="D1D0_0" index="0" speed="13.89" length="149.20" width="3.20" shape="235.20,159.60 235.20,10.40"/>
+        <lane id="D1D0_1" index="1" speed="13.89" length="149.20" width="3.20" shape="238.40,159.60 238.40,10.40"/>
     </edge>
     <edge id="D1D2" from="D1" to="D2" priority="-1">
-        <lane id="D1D2_0" index="0" speed="13.89" length="129.20" width="3.20" shape="184.80,160.40 184.80,289.60"/>
-        <lane id="D1D2_1" index="1" speed="13.89" length="129.20" width="3.20" shape="181.60,160.40 181.60,289.60"/>
+        <lane id="D1D2_0" index="0" speed="13.89" length="149.20" width="3.20" shape="244.80,180.40 244.80,329.60"/>
+        <lane id="D1D2_1" index="1" speed="13.89" length="149.20" width="3.20" shape="241.60,180.40 241.60,329.60"/>
     </edge>
     <edge id="D1E1" from="D1" to="E1" priority="-1">
-        <lane id="D1E1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="190.40,145.20 229.60,145.20"/>
-        <lane id="D1E1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="190.40,148.40 229.60,148.40"/>
+        <lane id="D1E1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="250.40,165.20 309.60,165.20"/>
+        <lane id="D1E1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="250.40,168.40 309.60,168.40"/>
     </edge>
     <edge id="D2C2" from="D2" to="C2" priority="-1">
-        <lane id="D2C2_0" index="0" speed="13.89" length="39.20" width="3.20" shape="169.60,304.80 130.40,304.80"/>
-        <lane id="D2C2_1" index="1" speed="13.89" length="39.20" width="3.20" shape="169.60,301.60 130.40,301.60"/>
+        <lane id="D2C2_0" index="0" speed="13.89" length="59.20" width="3.20" shape="229.60,344.80 170.40,344.80"/>
+        <lane id="D2C2_1" index="1" speed="13.89" length="59.20" width="3.20" shape="229.60,341.60 170.40,341.60"/>
     </edge>
     <edge id="D2D1" from="D2" to="D1" priority="-1">
-        <lane id="D2D1_0" index="0" speed="13.89" length="129.20" width="3.20" shape="175.20,289.60 175.20,160.40"/>
-        <lane id="D2D1_1" index="1" speed="13.89" length="129.20" width="3.20" shape="178.40,289.60 178.40,160.40"/>
+        <lane id="D2D1_0" index="0" speed="13.89" length="149.20" width="3.20" shape="235.20,329.60 235.20,180.40"/>
+        <lane id="D2D1_1" index="1" speed="13.89" length="149.20" width="3.20" shape="238.40,329.60 238.40,180.40"/>
     </edge>
     <edge id="D2E2" from="D2" to="E2" priority="-1">
-        <lane id="D2E2_0" index="0" speed="13.89" length="43.20" width="3.20" shape="190.40,295.20 233.60,295.20"/>
-        <lane id="D2E2_1" index="1" speed="13.89" length="43.20" width="3.20" shape="190.40,298.40 233.60,298.40"/>
+        <lane id="D2E2_0" index="0" speed="13.89" length="63.20" width="3.20" shape="250.40,335.20 313.60,335.20"/>
+        <lane id="D2E2_1" index="1" speed="13.89" length="63.20" width="3.20" shape="250.40,338.40 313.60,338.40"/>
     </edge>
     <edge id="E0D0" from="E0" to="D0" priority="-1">
-        <lane id="E0D0_0" index="0" speed="13.89" length="43.20" width="3.20" shape="233.60,4.80 190.40,4.80"/>
-        <lane id="E0D0_1" index="1" speed="13.89" length="43.20" width="3.20" shape="233.60,1.60 190.40,1.60"/>
+        <lane id="E0D0_0" index="0" speed="13.89" length="63.20" width="3.20" shape="313.60,4.80 250.40,4.80"/>
+        <lane id="E0D0_1" index="1" speed="13.89" length="63.20" width="3.20" shape="313.60,1.60 250.40,1.60"/>
     </edge>
     <edge id="E0E1" from="E0" to="E1" priority="-1">
-        <lane id="E0E1_0" index="0" speed="13.89" length="133.20" width="3.20" shape="244.80,6.40 244.80,139.60"/>
-        <lane id="E0E1_1" index="1" speed="13.89" length="133.20" width="3.20" shape="241.60,6.40 241.60,139.60"/>
+        <lane id="E0E1_0" index="0" speed="13.89" length="153.20" width="3.20" shape="324.80,6.40 324.80,159.60"/>
+        <lane id="E0E1_1" index="1" speed="13.89" length="153.20" width="3.20" shape="321.60,6.40 321.60,159.60"/>
     </edge>
     <edge id="E1D1" from="E1" to="D1" priority="-1">
-        <lane id="E1D1_0" index="0" speed="13.89" length="39.20" width="3.20" shape="229.60,154.80 190.40,154.80"/>
-        <lane id="E1D1_1" index="1" speed="13.89" length="39.20" width="3.20" shape="229.60,151.60 190.40,151.60"/>
+        <lane id="E1D1_0" index="0" speed="13.89" length="59.20" width="3.20" shape="309.60,174.80 250.40,174.80"/>
+        <lane id="E1D1_1" index="1" speed="13.89" length="59.20" width="3.20" shape="309.60,171.60 250.40,171.60"/>
     </edge>
     <edge id="E1E0" from="E1" to="E0" priority="-1">
-        <lane id="E1E0_0" index="0" speed="13.89" length="133.20" width="3.20" shape="235.20,139.60 235.20,6.40"/>
-        <lane id="E1E0_1" index="1" speed="13.89" length="133.20" width="3.20" shape="238.40,139.60 238.40,6.40"/>
+        <lane id="E1E0_0" index="0" speed="13.89" length="153.20" width="3.20" shape="315.20,159.60 315.20,6.40"/>
+        <lane id="E1E0_1" index="1" speed="13.89" length="153.20" width="3.20" shape="318.40,159.60 318.40,6.40"/>
     </edge>
     <edge id="E1E2" from="E1" to="E2" priority="-1">
-        <lane id="E1E2_0" index="0" speed="13.89" length="133.20" width="3.20" shape="244.80,160.40 244.80,293.60"/>
-        <lane id="E1E2_1" index="1" speed="13.89" length="133.20" width="3.20" shape="241.60,160.40 241.60,293.60"/>
+        <lane id="E1E2_0" index="0" speed="13.89" length="153.20" width="3.20" shape="324.80,180.40 324.80,333.60"/>
+        <lane id="E1E2_1" index="1" speed="13.89" length="153.20" width="3.20" shape="321.60,180.40 321.60,333.60"/>
     </edge>
     <edge id="E2D2" from="E2" to="D2" priority="-1">
-        <lane id="E2D2_0" index="0" speed="13.89" length="43.20" width="3.20" shape="233.60,304.80 190.40,304.80"/>
-        <lane id="E2D2_1" index="1" speed="13.89" length="43.20" width="3.20" shape="233.60,301.60 190.40,301.60"/>
+        <lane id="E2D2_0" index="0" speed="13.89" length="63.20" width="3.20" shape="313.60,344.80 250.40,344.80"/>
+        <lane id="E2D2_1" index="1" speed="13.89" length="63.20" width="3.20" shape="313.60,341.60 250.40,341.60"/>
     </edge>
     <edge id="E2E1" from="E2" to="E1" priority="-1">
-        <lane id="E2E1_0" index="0" speed="13.89" length="133.20" width="3.20" shape="235.20,293.60 235.20,160.40"/>
-        <lane id="E2E1_1" index="1" speed="13.89" length="133.20" width="3.20" shape="238.40,293.60 238.40,160.40"/>
+        <lane id="E2E1_0" index="0" speed="13.89" length="153.20" width="3.20" shape="315.20,333.60 315.20,180.40"/>
+        <lane id="E2E1_1" index="1" speed="13.89" length="153.20" width="3.20" shape="318.40,333.60 318.40,180.40"/>
     </edge>
 
     <junction id="A0" type="priority" x="0.00" y="0.00" incLanes="A1A0_0 A1A0_1 B0A0_0 B0A0_1" intLanes=":A0_0_0 :A0_0_1 :A0_2_0 :A0_2_1" shape="-6.40,6.40 6.40,6.40 6.40,-6.40 2.49,-6.04 -0.71,-4.98 -3.20,-3.20 -4.98,-0.71 -6.04,2.49">
@@ -574,7 +574,7 @@
         <request index="2" response="0000" foes="0000" cont="0"/>
         <request index="3" response="0000" foes="0000" cont="0"/>
     </junction>
-    <junction id="A1" type="priority" x="0.00" y="150.00" incLanes="A2A1_0 A2A1_1 B1A1_0 B1A1_1 A0A1_0 A0A1_1" intLanes=":A1_0_0 :A1_0_1 :A1_8_0 :A1_3_0 :A1_4_0 :A1_5_0 :A1_6_0 :A1_6_1" shape="-6.40,160.40 6.40,160.40 6.84,158.18 7.40,157.40 8.18,156.84 9.18,156.51 10.40,156.40 10.40,143.60 8.18,143.16 7.40,142.60 6.84,141.82 6.51,140.82 6.40,139.60 -6.40,139.60">
+    <junction id="A1" type="priority" x="0.00" y="170.00" incLanes="A2A1_0 A2A1_1 B1A1_0 B1A1_1 A0A1_0 A0A1_1" intLanes=":A1_0_0 :A1_0_1 :A1_8_0 :A1_3_0 :A1_4_0 :A1_5_0 :A1_6_0 :A1_6_1" shape="-6.40,180.40 6.40,180.40 6.84,178.18 7.40,177.40 8.18,176.84 9.18,176.51 10.40,176.40 10.40,163.60 8.18,163.16 7.40,162.60 6.84,161.82 6.51,160.82 6.40,159.60 -6.40,159.60">
         <request index="0" response="00000000" foes="00010000" cont="0"/>
         <request index="1" response="00000000" foes="00010000" cont="0"/>
         <request index="2" response="11000000" foes="11010000" cont="1"/>
@@ -584,13 +584,13 @@
         <request index="6" response="00000000" foes="00011100" cont="0"/>
         <request index="7" response="00000000" foes="00011100" cont="0"/>
     </junction>
-    <junction id="A2" type="priority" x="0.00" y="300.00" incLanes="B2A2_0 B2A2_1 A1A2_0 A1A2_1" intLanes=":A2_0_0 :A2_0_1 :A2_2_0 :A2_2_1" shape="6.40,306.40 6.40,293.60 -6.40,293.60 -6.04,297.51 -4.98,300.71 -3.20,303.20 -0.71,304.98 2.49,306.04">
+    <junction id="A2" type="priority" x="0.00" y="340.00" incLanes="B2A2_0 B2A2_1 A1A2_0 A1A2_1" intLanes=":A2_0_0 :A2_0_1 :A2_2_0 :A2_2_1" shape="6.40,346.40 6.40,333.60 -6.40,333.60 -6.04,337.51 -4.98,340.71 -3.20,343.20 -0.71,344.98 2.49,346.04">
         <request index="0" response="0000" foes="0000" cont="0"/>
         <request index="1" response="0000" foes="0000" cont="0"/>
         <request index="2" response="0000" foes="0000" cont="0"/>
         <request index="3" response="0000" foes="0000" cont="0"/>
     </junction>
-    <junction id="B0" type="priority" x="60.00" y="0.00" incLanes="B1B0_0 B1B0_1 C0B0_0 C0B0_1 A0B0_0 A0B0_1" intLanes=":B0_0_0 :B0_1_0 :B0_2_0 :B0_3_0 :B0_3_1 :B0_5_0 :B0_5_1 :B0_8_0" shape="53.60,10.40 66.40,10.40 66.84,8.18 67.40,7.40 68.18,6.84 69.18,6.51 70.40,6.40 70.40,-6.40 49.60,-6.40 49.60,6.40 51.82,6.84 52.60,7.40 53.16,8.18 53.49,9.18">
+    <junction id="B0" type="priority" x="80.00" y="0.00" incLanes="B1B0_0 B1B0_1 C0B0_0 C0B0_1 A0B0_0 A0B0_1" intLanes=":B0_0_0 :B0_1_0 :B0_2_0 :B0_3_0 :B0_3_1 :B0_5_0 :B0_5_1 :B0_8_0" shape="73.60,10.40 86.40,10.40 86.84,8.18 87.40,7.40 88.18,6.84 89.18,6.51 90.40,6.40 90.40,-6.40 69.60,-6.40 69.60,6.40 71.82,6.84 72.60,7.40 73.16,8.18 73.49,9.18">
         <request index="0" response="00011000" foes="00011000" cont="0"/>
         <request index="1" response="11111000" foes="11111000" cont="0"/>
         <request index="2" response="00000000" foes="00000000" cont="0"/>
@@ -600,7 +600,7 @@
         <request index="6" response="00000000" foes="00000010" cont="0"/>
         <request index="7" response="00011000" foes="00011010" cont="1"/>
     </junction>
-    <junction id="B1" type="priority" x="60.00" y="150.00" incLanes="B2B1_0 B2B1_1 C1B1_0 C1B1_1 B0B1_0 B0B1_1 A1B1_0 A1B1_1" intLanes=":B1_0_0 :B1_1_0 :B1_1_1 :B1_16_0 :B1_4_0 :B1_5_0 :B1_5_1 :B1_7_0 :B1_8_0 :B1_9_0 :B1_9_1 :B1_17_0 :B1_12_0 :B1_13_0 :B1_13_1 :B1_15_0" shape="53.60,160.40 66.40,160.40 66.84,158.18 67.40,157.40 68.18,156.84 69.18,156.51 70.40,156.40 70.40,143.60 68.18,143.16 67.40,142.60 66.84,141.82 66.51,140.82 66.40,139.60 53.60,139.60 53.16,141.82 52.60,142.60 51.82,143.16 50.82,143.49 49.60,143.60 49.60,156.40 51.82,156.84 52.60,157.40 53.16,158.18 53.49,159.18">
+    <junction id="B1" type="priority" x="80.00" y="170.00" incLanes="B2B1_0 B2B1_1 C1B1_0 C1B1_1 B0B1_0 B0B1_1 A1B1_0 A1B1_1" intLanes=":B1_0_0 :B1_1_0 :B1_1_1 :B1_16_0 :B1_4_0 :B1_5_0 :B1_5_1 :B1_7_0 :B1_8_0 :B1_9_0 :B1_9_1 :B1_17_0 :B1_12_0 :B1_13_0 :B1_13_1 :B1_15_0" shape="73.60,180.40 86.40,180.40 86.84,178.18 87.40,177.40 88.18,176.84 89.18,176.51 90.40,176.40 90.40,163.60 88.18,163.16 87.40,162.60 86.84,161.82 86.51,160.82 86.40,159.60 73.60,159.60 73.16,161.82 72.60,162.60 71.82,163.16 70.82,163.49 69.60,163.60 69.60,176.40 71.82,176.84 72.60,177.40 73.16,178.18 73.49,179.18">
         <request index="0"  response="0000000000000000" foes="0000000001100000" cont="0"/>
         <request index="1"  response="0000000000000000" foes="1111100011100000" cont="0"/>
         <request index="2"  response="0000000000000000" foes="1111100011100000" cont="0"/>
@@ -618,7 +618,7 @@
         <request index="14" response="0000111100001110" foes="0000111110001110" cont="0"/>
         <request index="15" response="0000111001101110" foes="0000111001101110" cont="0"/>
     </junction>
-    <junction id="B2" type="priority" x="60.00" y="300.00" incLanes="C2B2_0 C2B2_1 B1B2_0 B1B2_1 A2B2_0 A2B2_1" intLanes=":B2_0_0 :B2_0_1 :B2_8_0 :B2_3_0 :B2_4_0 :B2_5_0 :B2_6_0 :B2_6_1" shape="70.40,306.40 70.40,293.60 68.18,293.16 67.40,292.60 66.84,291.82 66.51,290.82 66.40,289.60 53.60,289.60 53.16,291.82 52.60,292.60 51.82,293.16 50.82,293.49 49.60,293.60 49.60,306.40">
+    <junction id="B2" type="priority" x="80.00" y="340.00" incLanes="C2B2_0 C2B2_1 B1B2_0 B1B2_1 A2B2_0 A2B2_1" intLanes=":B2_0_0 :B2_0_1 :B2_8_0 :B2_3_0 :B2_4_0 :B2_5_0 :B2_6_0 :B2_6_1" shape="90.40,346.40 90.40,333.60 88.18,333.16 87.40,332.60 86.84,331.82 86.51,330.82 86.40,329.60 73.60,329.60 73.16,331.82 72.60,332.60 71.82,333.16 70.82,333.49 69.60,333.60 69.60,346.40">
         <request index="0" response="00000000" foes="00010000" cont="0"/>
         <request index="1" response="00000000" foes="00010000" cont="0"/>
         <request index="2" response="11000000" foes="11010000" cont="1"/>
@@ -628,7 +628,7 @@
         <request index="6" response="00000000" foes="00011100" cont="0"/>
         <request index="7" response="00000000" foes="00011100" cont="0"/>
     </junction>
-    <junction id="C0" type="priority" x="120.00" y="0.00" incLanes="C1C0_0 C1C0_1 D0C0_0 D0C0_1 B0C0_0 B0C0_1" intLanes=":C0_0_0 :C0_1_0 :C0_2_0 :C0_3_0 :C0_3_1 :C0_5_0 :C0_5_1 :C0_8_0" shape="113.60,10.40 126.40,10.40 126.84,8.18 127.40,7.40 128.18,6.84 129.18,6.51 130.40,6.40 130.40,-6.40 109.60,-6.40 109.60,6.40 111.82,6.84 112.60,7.40 113.16,8.18 113.49,9.18">
+    <junction id="C0" type="priority" x="160.00" y="0.00" incLanes="C1C0_0 C1C0_1 D0C0_0 D0C0_1 B0C0_0 B0C0_1" intLanes=":C0_0_0 :C0_1_0 :C0_2_0 :C0_3_0 :C0_3_1 :C0_5_0 :C0_5_1 :C0_8_0" shape="153.60,10.40 166.40,10.40 166.84,8.18 167.40,7.40 168.18,6.84 169.18,6.51 170.40,6.40 170.40,-6.40 149.60,-6.40 149.60,6.40 151.82,6.84 152.60,7.40 153.16,8.18 153.49,9.18">
         <request index="0" response="00011000" foes="00011000" cont="0"/>
         <request index="1" response="11111000" foes="11111000" cont="0"/>
         <request index="2" response="00000000" foes="00000000" cont="0"/>
@@ -638,7 +638,7 @@
         <request index="6" response="00000000" foes="00000010" cont="0"/>
         <request index="7" response="00011000" foes="00011010" cont="1"/>
     </junction>
-    <junction id="C1" type="priority" x="120.00" y="150.00" incLanes="C2C1_0 C2C1_1 D1C1_0 D1C1_1 C0C1_0 C0C1_1 B1C1_0 B1C1_1" intLanes=":C1_0_0 :C1_1_0 :C1_1_1 :C1_16_0 :C1_4_0 :C1_5_0 :C1_5_1 :C1_7_0 :C1_8_0 :C1_9_0 :C1_9_1 :C1_17_0 :C1_12_0 :C1_13_0 :C1_13_1 :C1_15_0" shape="113.60,160.40 126.40,160.40 126.84,158.18 127.40,157.40 128.18,156.84 129.18,156.51 130.40,156.40 130.40,143.60 128.18,143.16 127.40,142.60 126.84,141.82 126.51,140.82 126.40,139.60 113.60,139.60 113.16,141.82 112.60,142.60 111.82,143.16 110.82,143.49 109.60,143.60 109.60,156.40 111.82,156.84 112.60,157.40 113.16,158.18 113.49,159.18">
+    <junction id="C1" type="priority" x="160.00" y="170.00" incLanes="C2C1_0 C2C1_1 D1C1_0 D1C1_1 C0C1_0 C0C1_1 B1C1_0 B1C1_1" intLanes=":C1_0_0 :C1_1_0 :C1_1_1 :C1_16_0 :C1_4_0 :C1_5_0 :C1_5_1 :C1_7_0 :C1_8_0 :C1_9_0 :C1_9_1 :C1_17_0 :C1_12_0 :C1_13_0 :C1_13_1 :C1_15_0" shape="153.60,180.40 166.40,180.40 166.84,178.18 167.40,177.40 168.18,176.84 169.18,176.51 170.40,176.40 170.40,163.60 168.18,163.16 167.40,162.60 166.84,161.82 166.51,160.82 166.40,159.60 153.60,159.60 153.16,161.82 152.60,162.60 151.82,163.16 150.82,163.49 149.60,163.60 149.60,176.40 151.82,176.84 152.60,177.40 153.16,178.18 153.49,179.18">
         <request index="0"  response="0000000000000000" foes="0000000001100000" cont="0"/>
         <request index="1"  response="0000000000000000" foes="1111100011100000" cont="0"/>
         <request index="2"  response="0000000000000000" foes="1111100011100000" cont="0"/>
@@ -656,7 +656,7 @@
         <request index="14" response="0000111100001110" foes="0000111110001110" cont="0"/>
         <request index="15" response="0000111001101110" foes="0000111001101110" cont="0"/>
     </junction>
-    <junction id="C2" type="priority" x="120.00" y="300.00" incLanes="D2C2_0 D2C2_1 C1C2_0 C1C2_1 B2C2_0 B2C2_1" intLanes=":C2_0_0 :C2_0_1 :C2_8_0 :C2_3_0 :C2_4_0 :C2_5_0 :C2_6_0 :C2_6_1" shape="130.40,306.40 130.40,293.60 128.18,293.16 127.40,292.60 126.84,291.82 126.51,290.82 126.40,289.60 113.60,289.60 113.16,291.82 112.60,292.60 111.82,293.16 110.82,293.49 109.60,293.60 109.60,306.40">
+    <junction id="C2" type="priority" x="160.00" y="340.00" incLanes="D2C2_0 D2C2_1 C1C2_0 C1C2_1 B2C2_0 B2C2_1" intLanes=":C2_0_0 :C2_0_1 :C2_8_0 :C2_3_0 :C2_4_0 :C2_5_0 :C2_6_0 :C2_6_1" shape="170.40,346.40 170.40,333.60 168.18,333.16 167.40,332.60 166.84,331.82 166.51,330.82 166.40,329.60 153.60,329.60 153.16,331.82 152.60,332.60 151.82,333.16 150.82,333.49 149.60,333.60 149.60,346.40">
         <request index="0" response="00000000" foes="00010000" cont="0"/>
         <request index="1" response="00000000" foes="00010000" cont="0"/>
         <request index="2" response="11000000" foes="11010000" cont="1"/>
@@ -666,7 +666,7 @@
         <request index="6" response="00000000" foes="00011100" cont="0"/>
         <request index="7" response="00000000" foes="00011100" cont="0"/>
     </junction>
-    <junction id="D0" type="priority" x="180.00" y="0.00" incLanes="D1D0_0 D1D0_1 E0D0_0 E0D0_1 C0D0_0 C0D0_1" intLanes=":D0_0_0 :D0_1_0 :D0_2_0 :D0_3_0 :D0_3_1 :D0_5_0 :D0_5_1 :D0_8_0" shape="173.60,10.40 186.40,10.40 186.84,8.18 187.40,7.40 188.18,6.84 189.18,6.51 190.40,6.40 190.40,-6.40 169.60,-6.40 169.60,6.40 171.82,6.84 172.60,7.40 173.16,8.18 173.49,9.18">
+    <junction id="D0" type="priority" x="240.00" y="0.00" incLanes="D1D0_0 D1D0_1 E0D0_0 E0D0_1 C0D0_0 C0D0_1" intLanes=":D0_0_0 :D0_1_0 :D0_2_0 :D0_3_0 :D0_3_1 :D0_5_0 :D0_5_1 :D0_8_0" shape="233.60,10.40 246.40,10.40 246.84,8.18 247.40,7.40 248.18,6.84 249.18,6.51 250.40,6.40 250.40,-6.40 229.60,-6.40 229.60,6.40 231.82,6.84 232.60,7.40 233.16,8.18 233.49,9.18">
         <request index="0" response="00011000" foes="00011000" cont="0"/>
         <request index="1" response="11111000" foes="11111000" cont="0"/>
         <request index="2" response="00000000" foes="00000000" cont="0"/>
@@ -676,7 +676,7 @@
         <request index="6" response="00000000" foes="00000010" cont="0"/>
         <request index="7" response="00011000" foes="00011010" cont="1"/>
     </junction>
-    <junction id="D1" type="priority" x="180.00" y="150.00" incLanes="D2D1_0 D2D1_1 E1D1_0 E1D1_1 D0D1_0 D0D1_1 C1D1_0 C1D1_1" intLanes=":D1_0_0 :D1_1_0 :D1_1_1 :D1_16_0 :D1_4_0 :D1_5_0 :D1_5_1 :D1_7_0 :D1_8_0 :D1_9_0 :D1_9_1 :D1_17_0 :D1_12_0 :D1_13_0 :D1_13_1 :D1_15_0" shape="173.60,160.40 186.40,160.40 186.84,158.18 187.40,157.40 188.18,156.84 189.18,156.51 190.40,156.40 190.40,143.60 188.18,143.16 187.40,142.60 186.84,141.82 186.51,140.82 186.40,139.60 173.60,139.60 173.16,141.82 172.60,142.60 171.82,143.16 170.82,143.49 169.60,143.60 169.60,156.40 171.82,156.84 172.60,157.40 173.16,158.18 173.49,159.18">
+    <junction id="D1" type="priority" x="240.00" y="170.00" incLanes="D2D1_0 D2D1_1 E1D1_0 E1D1_1 D0D1_0 D0D1_1 C1D1_0 C1D1_1" intLanes=":D1_0_0 :D1_1_0 :D1_1_1 :D1_16_0 :D1_4_0 :D1_5_0 :D1_5_1 :D1_7_0 :D1_8_0 :D1_9_0 :D1_9_1 :D1_17_0 :D1_12_0 :D1_13_0 :D1_13_1 :D1_15_0" shape="233.60,180.40 246.40,180.40 246.84,178.18 247.40,177.40 248.18,176.84 249.18,176.51 250.40,176.40 250.40,163.60 248.18,163.16 247.40,162.60 246.84,161.82 246.51,160.82 246.40,159.60 233.60,159.60 233.16,161.82 232.60,162.60 231.82,163.16 230.82,163.49 229.60,163.60 229.60,176.40 231.82,176.84 232.60,177.40 233.16,178.18 233.49,179.18">
         <request index="0"  response="0000000000000000" foes="0000000001100000" cont="0"/>
         <request index="1"  response="0000000000000000" foes="1111100011100000" cont="0"/>
         <request index="2"  response="0000000000000000" foes="1111100011100000" cont="0"/>
@@ -694,7 +694,7 @@
         <request index="14" response="0000111100001110" foes="0000111110001110" cont="0"/>
         <request index="15" response="0000111001101110" foes="0000111001101110" cont="0"/>
     </junction>
-    <junction id="D2" type="priority" x="180.00" y="300.00" incLanes="E2D2_0 E2D2_1 D1D2_0 D1D2_1 C2D2_0 C2D2_1" intLanes=":D2_0_0 :D2_0_1 :D2_8_0 :D2_3_0 :D2_4_0 :D2_5_0 :D2_6_0 :D2_6_1" shape="190.40,306.40 190.40,293.60 188.18,293.16 187.40,292.60 186.84,291.82 186.51,290.82 186.40,289.60 173.60,289.60 173.16,291.82 172.60,292.60 171.82,293.16 170.82,293.49 169.60,293.60 169.60,306.40">
+    <junction id="D2" type="priority" x="240.00" y="340.00" incLanes="E2D2_0 E2D2_1 D1D2_0 D1D2_1 C2D2_0 C2D2_1" intLanes=":D2_0_0 :D2_0_1 :D2_8_0 :D2_3_0 :D2_4_0 :D2_5_0 :D2_6_0 :D2_6_1" shape="250.40,346.40 250.40,333.60 248.18,333.16 247.40,332.60 246.84,331.82 246.51,330.82 246.40,329.60 233.60,329.60 233.16,331.82 232.60,332.60 231.82,333.16 230.82,333.49 229.60,333.60 229.60,346.40">
         <request index="0" response="00000000" foes="00010000" cont="0"/>
         <request index="1" response="00000000" foes="00010000" cont="0"/>
         <request index="2" response="11000000" foes="11010000" cont="1"/>
@@ -704,13 +704,13 @@
         <request index="6" response="00000000" foes="00011100" cont="0"/>
         <request index="7" response="00000000" foes="00011100" cont="0"/>
     </junction>
-    <junction id="E0" type="priority" x="240.00" y="0.00" incLanes="E1E0_0 E1E0_1 D0E0_0 D0E0_1" intLanes=":E0_0_0 :E0_0_1 :E0_2_0 :E0_2_1" shape="233.60,6.40 246.40,6.40 246.04,2.49 244.98,-0.71 243.20,-3.20 240.71,-4.98 237.51,-6.04 233.60,-6.40">
+    <junction id="E0" type="priority" x="320.00" y="0.00" incLanes="E1E0_0 E1E0_1 D0E0_0 D0E0_1" intLanes=":E0_0_0 :E0_0_1 :E0_2_0 :E0_2_1" shape="313.60,6.40 326.40,6.40 326.04,2.49 324.98,-0.71 323.20,-3.20 320.71,-4.98 317.51,-6.04 313.60,-6.40">
         <request index="0" response="0000" foes="0000" cont="0"/>
         <request index="1" response="0000" foes="0000" cont="0"/>
         <request index="2" response="0000" foes="0000" cont="0"/>
         <request index="3" response="0000" foes="0000" cont="0"/>
     </junction>
-    <junction id="E1" type="priority" x="240.00" y="150.00" incLanes="E2E1_0 E2E1_1 E0E1_0 E0E1_1 D1E1_0 D1E1_1" intLanes=":E1_0_0 :E1_1_0 :E1_1_1 :E1_3_0 :E1_3_1 :E1_8_0 :E1_6_0 :E1_7_0" shape="233.60,160.40 246.40,160.40 246.40,139.60 233.60,139.60 233.16,141.82 232.60,142.60 231.82,143.16 230.82,143.49 229.60,143.60 229.60,156.40 231.82,156.84 232.60,157.40 233.16,158.18 233.49,159.18">
+    <junction id="E1" type="priority" x="320.00" y="170.00" incLanes="E2E1_0 E2E1_1 E0E1_0 E0E1_1 D1E1_0 D1E1_1" intLanes=":E1_0_0 :E1_1_0 :E1_1_1 :E1_3_0 :E1_3_1 :E1_8_0 :E1_6_0 :E1_7_0" shape="313.60,180.40 326.40,180.40 326.40,159.60 313.60,159.60 313.16,161.82 312.60,162.60 311.82,163.16 310.82,163.49 309.60,163.60 309.60,176.40 311.82,176.84 312.60,177.40 313.16,178.18 313.49,179.18">
         <request index="0" response="00000000" foes="00000000" cont="0"/>
         <request index="1" response="00000000" foes="11100000" cont="0"/>
         <request index="2" response="00000000" foes="11100000" cont="0"/>
@@ -720,27 +720,27 @@
         <request index="6" response="00000110" foes="00000110" cont="0"/>
         <request index="7" response="00111110" foes="00111110" cont="0"/>
     </junction>
-    <junction id="E2" type="priority" x="240.00" y="300.00" incLanes="E1E2_0 E1E2_1 D2E2_0 D2E2_1" intLanes=":E2_0_0 :E2_0_1 :E2_2_0 :E2_2_1" shape="246.40,293.60 233.60,293.60 233.60,306.40 237.51,306.04 240.71,304.98 243.20,303.20 244.98,300.71 246.04,297.51">
+    <junction id="E2" type="priority" x="320.00" y="340.00" incLanes="E1E2_0 E1E2_1 D2E2_0 D2E2_1" intLanes=":E2_0_0 :E2_0_1 :E2_2_0 :E2_2_1" shape="326.40,333.60 313.60,333.60 313.60,346.40 317.51,346.04 320.71,344.98 323.20,343.20 324.98,340.71 326.04,337.51">
         <request index="0" response="0000" foes="0000" cont="0"/>
         <request index="1" response="0000" foes="0000" cont="0"/>
         <request index="2" response="0000" foes="0000" cont="0"/>
         <request index="3" response="0000" foes="0000" cont="0"/>
     </junction>
 
-    <junction id=":A1_8_0" type="internal" x="-0.89" y="155.44" incLanes=":A1_2_0 A0A1_0 A0A1_1" intLanes=":A1_4_0 :A1_6_0 :A1_6_1"/>
-    <junction id=":B0_8_0" type="internal" x="54.56" y="-0.89" incLanes=":B0_7_0 C0B0_0 C0B0_1" intLanes=":B0_1_0 :B0_3_0 :B0_3_1"/>
-    <junction id=":B1_16_0" type="internal" x="59.11" y="155.44" incLanes=":B1_3_0 B0B1_0 B0B1_1" intLanes=":B1_5_0 :B1_5_1 :B1_7_0 :B1_8_0 :B1_9_0 :B1_9_1 :B1_13_0 :B1_13_1 :B1_15_0"/>
-    <junction id=":B1_17_0" type="internal" x="60.89" y="144.56" incLanes=":B1_11_0 B2B1_0 B2B1_1" intLanes=":B1_0_0 :B1_1_0 :B1_1_1 :B1_5_0 :B1_5_1 :B1_7_0 :B1_13_0 :B1_13_1 :B1_15_0"/>
-    <junction id=":B2_8_0" type="internal" x="65.44" y="300.89" incLanes=":B2_2_0 A2B2_0 A2B2_1" intLanes=":B2_4_0 :B2_6_0 :B2_6_1"/>
-    <junction id=":C0_8_0" type="internal" x="114.56" y="-0.89" incLanes=":C0_7_0 D0C0_0 D0C0_1" intLanes=":C0_1_0 :C0_3_0 :C0_3_1"/>
-    <junction id=":C1_16_0" type="internal" x="119.11" y="155.44" incLanes=":C1_3_0 C0C1_0 C0C1_1" intLanes=":C1_5_0 :C1_5_1 :C1_7_0 :C1_8_0 :C1_9_0 :C1_9_1 :C1_13_0 :C1_13_1 :C1_15_0"/>
-    <junction id=":C1_17_0" type="internal" x="120.89" y="144.56" incLanes=":C1_11_0 C2C1_0 C2C1_1" intLanes=":C1_0_0 :C1_1_0 :C1_1_1 :C1_5_0 :C1_5_1 :C1_7_0 :C1_13_0 :C1_13_1 :C1_15_0"/>
-    <junction id=":C2_8_0" type="internal" x="125.44" y="300.89" incLanes=":C2_2_0 B2C2_0 B2C2_1" intLanes=":C2_4_0 :C2_6_0 :C2_6_1"/>
-    <junction id=":D0_8_0" type="internal" x="174.56" y="-0.89" incLanes=":D0_7_0 E0D0_0 E0D0_1" intLanes=":D0_1_0 :D0_3_0 :D0_3_1"/>
-    <junction id=":D1_16_0" type="internal" x="179.11" y="155.44" incLanes=":D1_3_0 D0D1_0 D0D1_1" intLanes=":D1_5_0 :D1_5_1 :D1_7_0 :D1_8_0 :D1_9_0 :D1_9_1 :D1_13_0 :D1_13_1 :D1_15_0"/>
-    <junction id=":D1_17_0" type="internal" x="180.89" y="144.56" incLanes=":D1_11_0 D2D1_0 D2D1_1" intLanes=":D1_0_0 :D1_1_0 :D1_1_1 :D1_5_0 :D1_5_1 :D1_7_0 :D1_13_0 :D1_13_1 :D1_15_0"/>
-    <junction id=":D2_8_0" type="internal" x="185.44" y="300.89" incLanes=":D2_2_0 C2D2_0 C2D2_1" intLanes=":D2_4_0 :D2_6_0 :D2_6_1"/>
-    <junction id=":E1_8_0" type="internal" x="240.89" y="144.56" incLanes=":E1_5_0 E2E1_0 E2E1_1" intLanes=":E1_1_0 :E1_1_1 :E1_7_0"/>
+    <junction id=":A1_8_0" type="internal" x="-0.89" y="175.44" incLanes=":A1_2_0 A0A1_0 A0A1_1" intLanes=":A1_4_0 :A1_6_0 :A1_6_1"/>
+    <junction id=":B0_8_0" type="internal" x="74.56" y="-0.89" incLanes=":B0_7_0 C0B0_0 C0B0_1" intLanes=":B0_1_0 :B0_3_0 :B0_3_1"/>
+    <junction id=":B1_16_0" type="internal" x="79.11" y="175.44" incLanes=":B1_3_0 B0B1_0 B0B1_1" intLanes=":B1_5_0 :B1_5_1 :B1_7_0 :B1_8_0 :B1_9_0 :B1_9_1 :B1_13_0 :B1_13_1 :B1_15_0"/>
+    <junction id=":B1_17_0" type="internal" x="80.89" y="164.56" incLanes=":B1_11_0 B2B1_0 B2B1_1" intLanes=":B1_0_0 :B1_1_0 :B1_1_1 :B1_5_0 :B1_5_1 :B1_7_0 :B1_13_0 :B1_13_1 :B1_15_0"/>
+    <junction id=":B2_8_0" type="internal" x="85.44" y="340.89" incLanes=":B2_2_0 A2B2_0 A2B2_1" intLanes=":B2_4_0 :B2_6_0 :B2_6_1"/>
+    <junction id=":C0_8_0" type="internal" x="154.56" y="-0.89" incLanes=":C0_7_0 D0C0_0 D0C0_1" intLanes=":C0_1_0 :C0_3_0 :C0_3_1"/>
+    <junction id=":C1_16_0" type="internal" x="159.11" y="175.44" incLanes=":C1_3_0 C0C1_0 C0C1_1" intLanes=":C1_5_0 :C1_5_1 :C1_7_0 :C1_8_0 :C1_9_0 :C1_9_1 :C1_13_0 :C1_13_1 :C1_15_0"/>
+    <junction id=":C1_17_0" type="internal" x="160.89" y="164.56" incLanes=":C1_11_0 C2C1_0 C2C1_1" intLanes=":C1_0_0 :C1_1_0 :C1_1_1 :C1_5_0 :C1_5_1 :C1_7_0 :C1_13_0 :C1_13_1 :C1_15_0"/>
+    <junction id=":C2_8_0" type="internal" x="165.44" y="340.89" incLanes=":C2_2_0 B2C2_0 B2C2_1" intLanes=":C2_4_0 :C2_6_0 :C2_6_1"/>
+    <junction id=":D0_8_0" type="internal" x="234.56" y="-0.89" incLanes=":D0_7_0 E0D0_0 E0D0_1" intLanes=":D0_1_0 :D0_3_0 :D0_3_1"/>
+    <junction id=":D1_16_0" type="internal" x="239.11" y="175.44" incLanes=":D1_3_0 D0D1_0 D0D1_1" intLanes=":D1_5_0 :D1_5_1 :D1_7_0 :D1_8_0 :D1_9_0 :D1_9_1 :D1_13_0 :D1_13_1 :D1_15_0"/>
+    <junction id=":D1_17_0" type="internal" x="240.89" y="164.56" incLanes=":D1_11_0 D2D1_0 D2D1_1" intLanes=":D1_0_0 :D1_1_0 :D1_1_1 :D1_5_0 :D1_5_1 :D1_7_0 :D1_13_0 :D1_13_1 :D1_15_0"/>
+    <junction id=":D2_8_0" type="internal" x="245.44" y="340.89" incLanes=":D2_2_0 C2D2_0 C2D2_1" intLanes=":D2_4_0 :D2_6_0 :D2_6_1"/>
+    <junction id=":E1_8_0" type="internal" x="320.89" y="164.56" incLanes=":E1_5_0 E2E1_0 E2E1_1" intLanes=":E1_1_0 :E1_1_1 :E1_7_0"/>
 
     <connection from="A0A1" to="A1B1" fromLane="0" toLane="0" via=":A1_5_0" dir="r" state="M"/>
     <connection from="A0A1" to="A1A2" fromLane="0" toLane="0" via=":A1_6_0" dir="s" state="M"/>
