@@ -24,6 +24,9 @@ import pytest
 PLANNERS = ("branch", "robust", "prescient", "contingency")
 SCENARIOS = ("merge", "intersection", "traffic_light")
 SEEDS = int(os.environ.get("SUMO_BRANCH_CLOSED_LOOP_SEEDS", "30"))
+#: Scenarios on networks nobody here wrote (netgenerate grid, OSM import), fewer seeds.
+NETWORK_SCENARIOS = ("grid_crossing", "osm_crossing")
+NETWORK_SEEDS = int(os.environ.get("SUMO_BRANCH_NETWORK_SEEDS", "10"))
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -63,11 +66,12 @@ def _episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]
 
 @pytest.fixture(scope="module")
 def closed_loop() -> dict[tuple[str, str], list[dict]]:
-    jobs = [(s, p) for s in SCENARIOS for p in PLANNERS]
+    jobs = [(s, p, SEEDS) for s in SCENARIOS for p in PLANNERS]
+    jobs += [(s, p, NETWORK_SEEDS) for s in NETWORK_SCENARIOS for p in PLANNERS]
     with ProcessPoolExecutor(
         max_workers=min(2, os.cpu_count() or 1), mp_context=get_context("spawn")
     ) as pool:
-        futures = {job: pool.submit(_episodes, *job, range(SEEDS)) for job in jobs}
+        futures = {(s, p): pool.submit(_episodes, s, p, range(n)) for s, p, n in jobs}
         return {job: future.result() for job, future in futures.items()}
 
 
@@ -125,3 +129,22 @@ def test_every_planner_is_safe_over_randomised_episodes(
     if SEEDS >= 30:  # the rarest outcome has p >= 0.15: 30 seeds all alike has p < 0.01
         decisions = {s["hv_decision"] for s in summaries}
         assert len(decisions) > 1, f"{scenario_name}: all {SEEDS} seeds drew {decisions}"
+
+
+@pytest.mark.parametrize("scenario_name", NETWORK_SCENARIOS)
+@pytest.mark.parametrize("planner_name", PLANNERS)
+def test_every_planner_is_safe_on_networks_nobody_here_wrote(
+    closed_loop: dict[tuple[str, str], list[dict]], scenario_name: str, planner_name: str
+) -> None:
+    """The grid (the AV passes two junctions first) and the OSM import, randomised as
+    above. Travel time is not asserted: the goal (zone end + 30 m) lies ~18 s away at
+    v_ref on the grid, so an AV that yields to a crossing HV may not reach it in 20 s."""
+    summaries = closed_loop[(scenario_name, planner_name)]
+    assert len(summaries) == NETWORK_SEEDS
+    assert len({tuple(sorted(s["initial"].items())) for s in summaries}) == NETWORK_SEEDS
+    for s in summaries:
+        label = f"{scenario_name}/{planner_name}/seed {s['seed']} {s['initial']}"
+        assert not s["collision"], (label, s["min_gap_m"], s["sumo_collisions"])
+        assert s["unhandled_failures"] == 0, label
+        assert s["fallbacks"] == 0, (label, s["fallbacks"], s["solver_failures"])  # as above
+        assert s["planning_cycles"] == 100, label  # the route outlasts the 20 s episode
