@@ -376,7 +376,7 @@ def resolve_named_toml(
         error: the error class to raise.
     """
     candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.exists():
+    if candidate.suffix == ".toml" or candidate.is_file():
         return candidate
     shipped = directory / f"{name_or_path}.toml"
     if shipped.exists():

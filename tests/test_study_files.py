@@ -196,3 +196,13 @@ depart_speed_mps = { low = 11.0, high = 12.0 }
     assert first.overrides["decision.types"][0]["name"] == "keep"
     assert first.values["decision.types"].startswith('[{"name": "keep"')  # JSON in the row
     assert len(plan_study(study)) == 2 * 10  # seeds default to 10
+
+
+def test_a_folder_named_like_a_shipped_study_does_not_shadow_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``sumo-branch study smoke`` in a folder that holds a ``smoke/`` output directory
+    (e.g. ``--out smoke``) still means the shipped study."""
+    (tmp_path / "smoke").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_study_file("smoke").name == "smoke"
