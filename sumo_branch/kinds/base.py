@@ -26,6 +26,10 @@ if TYPE_CHECKING:
     from ..planners.base import Observation
     from ..scenario import Scenario, ScenarioFile
 
+#: When the world tells the AV which policy an HV took, after it branched (the paper's
+#: ``dt_obs``; each decision's ``reveal_after_s`` defaults to it) [s].
+REVEAL_AFTER_S = 0.6
+
 
 @dataclass(frozen=True)
 class RouteConflict:

@@ -15,7 +15,7 @@ from pydantic import Field, model_validator
 from ..models.decision import DecisionParams, p_cross_at
 from ..models.humans import HumanPolicy, PolicyKind
 from ..schema import NonNegativeFloat, PositiveFloat, Probability, Settings, check_probabilities
-from .base import ConflictKind, PairGeometry, RouteConflict
+from .base import REVEAL_AFTER_S, ConflictKind, PairGeometry, RouteConflict
 from .safety import AHEAD, Cleared, Vehicle, YieldRule
 
 if TYPE_CHECKING:
@@ -23,9 +23,6 @@ if TYPE_CHECKING:
 
     from ..planners.base import Observation
     from ..scenario import Scenario, ScenarioFile
-
-#: When the world tells the AV whether the HV crosses, after branching [s].
-REVEAL_AFTER_S = 0.6
 
 
 class CrossingDecision(Settings):

@@ -12,7 +12,7 @@ from pydantic import Field, model_validator
 
 from ..models.humans import HumanPolicy, PolicyKind
 from ..schema import NonNegativeFloat, PositiveFloat, Probability, Settings, check_probabilities
-from .base import ConflictKind, PairGeometry, RouteConflict
+from .base import REVEAL_AFTER_S, ConflictKind, PairGeometry, RouteConflict
 from .safety import AHEAD, Behind, Vehicle, YieldRule
 
 if TYPE_CHECKING:
@@ -20,9 +20,6 @@ if TYPE_CHECKING:
 
     from ..planners.base import Observation
     from ..scenario import Scenario, ScenarioFile
-
-#: When the world tells the AV the HV's policy, after branching (paper's ``dt_obs``) [s].
-REVEAL_AFTER_S = 0.6
 
 
 class DriverTypeOption(Settings):
