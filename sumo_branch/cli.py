@@ -132,6 +132,12 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="use the scenario's fixed branch probabilities instead of the decision model",
     )
+    parser.add_argument(
+        "--deadline-ms",
+        type=cli_args.deadline_ms,
+        help="time budget of a tree-MPC planning cycle [ms], or inf (planner.deadline_ms; "
+        "default the scenario's: inf in the shipped ones, else half the period)",
+    )
 
 
 def _random_initial_option(parser: argparse.ArgumentParser) -> None:
@@ -167,6 +173,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         overrides["planner.interaction"] = False
     if args.fixed_probabilities:
         overrides["planner.fixed_probabilities"] = True
+    if args.deadline_ms is not None:
+        overrides["planner.deadline_ms"] = args.deadline_ms
     return overrides
 
 

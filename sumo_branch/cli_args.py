@@ -38,6 +38,17 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def deadline_ms(text: str) -> float:
+    """A planning cycle's time budget [ms]: a number above 0, or ``inf`` (none)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0 (or inf), got {text}")
+    return value
+
+
 def output_dir(text: str) -> Path:
     """An output folder: created now (with its parents) and writable, so a run does not
     fail only after the whole episode has been simulated."""

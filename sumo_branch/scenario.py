@@ -173,6 +173,13 @@ class PlannerSettings(_Settings):
         fixed_probabilities: use the scenario's fixed branch probabilities instead of
             the decision model (intersection).
         weights: stage-cost weights.
+        deadline_ms: time budget of one tree-MPC planning cycle [ms] (wall clock, from
+            the call of ``plan()``): the search stops between solves once it is spent and
+            returns the best plan found that passes the constraint check (see the
+            README, "Real-time planning"). ``inf`` (TOML ``inf``): the exhaustive
+            search; ``None``: half the planning period (100 ms at 0.2 s). The shipped
+            scenarios set ``inf`` so that their episodes do not depend on the host's
+            speed.
     """
 
     name: str = "idm"
@@ -185,6 +192,12 @@ class PlannerSettings(_Settings):
     interaction: bool = True
     fixed_probabilities: bool = False
     weights: WeightSettings = Field(default_factory=WeightSettings)
+    deadline_ms: PositiveFloat | None = None
+
+    @property
+    def budget_ms(self) -> float:
+        """The planning cycle's time budget [ms] (``deadline_ms``, default half the period)."""
+        return 0.5 * self.period_s * 1e3 if self.deadline_ms is None else self.deadline_ms
 
 
 class ScenarioFile(_Settings):

@@ -73,8 +73,9 @@ def check_plan(plan: Plan, scenario: Scenario, obs: Observation, interaction: bo
     # the plan is a solved combination's (iterations may be 0: a warm start that is
     # already optimal, e.g. Prescient at the light at 1.0 s)
     assert plan.info["iterations"] >= 0
-    chosen = [e for e in plan.info["combinations"] if e["orders"] == plan.info["orders"]]
-    assert any(e["cost"] == pytest.approx(plan.cost, rel=1e-9) for e in chosen), chosen
+    if not plan.info.get("incumbent_used"):  # the deadline's incumbent is no solve
+        chosen = [e for e in plan.info["combinations"] if e["orders"] == plan.info["orders"]]
+        assert any(e["cost"] == pytest.approx(plan.cost, rel=1e-9) for e in chosen), chosen
     for branch in plan.branches:
         av = branch.av
         assert len(av.xi_m) == len(av.v_mps) == n + 1 and len(av.u_mps2) == n

@@ -50,7 +50,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -68,7 +68,8 @@ from ...tree import (
 )
 from ..base import BranchPlan, Observation, Plan, Trajectory
 from .bounds import CombinationBounds
-from .cycle import CombinationRecord, Cycle, Solved, SolverRoute
+from .cycle import NOT_SOLVED, CombinationRecord, Cycle, Solved, SolverRoute
+from .deadline import CUT, Budget
 from .parameters import CycleParameters
 from .problem import (
     AHEAD,
@@ -167,6 +168,11 @@ class TreeMpcPlanner:
         self._last_plan: Plan | None = None
         self._pre_branch: Observation | None = None
         self._frozen_p: np.ndarray | None = None
+        #: The cycle's time budget [ms] (``planner.deadline_ms``; ``inf``: exhaustive).
+        self.deadline_ms: float = planner.budget_ms
+        self._budget = Budget(time.perf_counter())
+        # the last measured time of a solve per (method, whole tree) [ms]
+        self._solve_time_ms: dict[tuple[str, bool], float] = {}
         #: The tree and parameter values of the last cycle (for analysis and benchmarks).
         self.last_cycle: Cycle | None = None
         self._build()
@@ -195,11 +201,14 @@ class TreeMpcPlanner:
         """One planning cycle; never raises (failures give a fallback plan)."""
         start = time.perf_counter()
         self.last_cycle = None
+        self._budget = Budget(start, self.deadline_ms)
         try:
             plan = self._plan(observation, start)
         except Exception as err:  # the loop must go on: report, fall back
             reason = f"error: {type(err).__name__}: {err}".splitlines()[0]
             plan = self._fallback(observation, reason, start, {"error": reason})
+        if self._budget.finite:
+            plan.info.update(self._budget.to_info())
         self._last_plan = plan
         if not observation.human_branched:
             self._pre_branch = observation
@@ -208,8 +217,15 @@ class TreeMpcPlanner:
     # -- one cycle --------------------------------------------------------------------
     def _plan(self, observation: Observation, start: float) -> Plan:
         cycle = self._cycle(observation, self._branching_estimate(observation))
+        incumbent_orders = self._best_orders
         best, tried = self._solve_all(observation, cycle)
-        if best is not None and self.kind.branches_at_ego and cycle.tree.phase is Phase.BEFORE:
+        budget = self._budget
+        if (
+            best is not None
+            and self.kind.branches_at_ego
+            and cycle.tree.phase is Phase.BEFORE
+            and budget.fits()
+        ):
             # The light branches when the AV reaches s_br, which depends on the plan:
             # re-solve once if the plan moves the branching step.
             k_plan = self._light_step(best.prediction.xi_a[:, cycle.tree.anchor])
@@ -227,7 +243,13 @@ class TreeMpcPlanner:
             "combinations": [c.to_dict() for c in tried],
             "iterations": int(sum(c.iterations for c in tried)),
         }
+        if budget.was_cut:
+            best = self._with_incumbent(best, observation, cycle, info)
+            if self._best_orders is None:  # keep last cycle's best first next cycle
+                self._best_orders = incumbent_orders if best is None else best.orders
         if best is None:
+            if budget.was_cut:
+                return self._fallback(observation, CUT + ": deadline", start, info, cycle)
             statuses = Counter(c.status for c in tried)
             reason = statuses.most_common(1)[0][0] if statuses else "no combination solved"
             return self._fallback(observation, reason, start, info)
@@ -294,10 +316,15 @@ class TreeMpcPlanner:
             queue.sort(key=bound.of)
         every = self.solver_settings.rescue_every_combination
         unsolved: list[Orders] = []
+        budget = self._budget
         for orders in queue:
             if best is not None and bound.exceeds(orders, best.result.f):
                 status = f"bounded: {bound.value(orders):.6g} >= {best.result.f:.6g}"
                 entries[orders] = CombinationRecord(orders, status)
+                continue
+            if not budget.fits():
+                entries[orders] = CombinationRecord(orders, f"{CUT}: deadline")
+                budget.cut(orders)
                 continue
             if orders == self._best_orders:
                 route = SolverRoute.SQP_THEN_IPOPT
@@ -306,7 +333,9 @@ class TreeMpcPlanner:
             else:
                 route = SolverRoute.SQP_QUICK
             best, solved = self._try(orders, observation, cycle, best, entries, route)
-            if not solved:
+            if entries[orders].status.startswith(CUT):
+                budget.cut(orders)
+            elif not solved:
                 unsolved.append(orders)
         # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
         # in the same order, each only while its bound is below the cycle's best cost
@@ -322,11 +351,16 @@ class TreeMpcPlanner:
                     continue  # it had its Ipopt attempt
                 if best is not None and bound.exceeds(orders, best.result.f):
                     continue
+                if not budget.fits(self._expected_ms(IPOPT, cycle.tree.realised is None)):
+                    first = entries[orders]
+                    entries[orders] = replace(first, status=f"{CUT}: {first.status}")
+                    budget.cut(orders)
+                    continue
                 first = entries[orders]
                 best, _ = self._try(orders, observation, cycle, best, entries, SolverRoute.IPOPT)
                 entries[orders] = first.then(entries[orders])
         for orders in unsolved:
-            if entries[orders].cost is None:
+            if entries[orders].cost is None and not entries[orders].status.startswith(CUT):
                 self._warm.pop(orders, None)
                 self._failed.add(orders)
                 self._costs.pop(orders, None)
@@ -398,10 +432,19 @@ class TreeMpcPlanner:
             and self._warm_inputs(orders, observation.t_s) is not None
         )
         duals = self._duals.get((orders, column)) if warm_start else None
+        budget = self._budget
         for method, w in plan:
+            if not budget.fits(self._expected_ms(method, column is None)):
+                status = f"{CUT}: deadline" if result is None else f"{CUT}: {result.status}"
+                entry = CombinationRecord(
+                    orders, status, None, iterations, attempts, elapsed, NOT_SOLVED
+                )
+                return None, None, entry
             start = w if column is None else w[:, [column]]
             lam = duals if attempts == 0 and method != IPOPT else None
             result = problem.solve(p, problem.rollout(start, p), method, *(lam or ()))
+            if budget.finite:
+                self._solve_time_ms[(method, column is None)] = result.solve_ms
             attempts += 1
             iterations += result.iterations
             elapsed += result.solve_ms
@@ -429,6 +472,80 @@ class TreeMpcPlanner:
         w_full = np.repeat(problem.free_inputs(result.x), self.spec.n_branches, axis=1)
         full = self.problem(orders)
         return result, full.predict(full.rollout(w_full, cycle.p), cycle.p), entry
+
+    def _expected_ms(self, method: str, whole_tree: bool) -> float:
+        """The last measured time of a solve of this kind [ms] (``0``: none yet)."""
+        return self._solve_time_ms.get((method, whole_tree), 0.0)
+
+    def _with_incumbent(
+        self,
+        best: Solved | None,
+        observation: Observation,
+        cycle: Cycle,
+        info: dict[str, Any],
+    ) -> Solved | None:
+        """The better of the cycle's best and the incumbent (last plan shifted, if it
+        passes the constraint check on this cycle's problem); records the check."""
+        incumbent = self._incumbent(observation, cycle)
+        if incumbent is None:
+            info["incumbent"] = "none"
+            return best
+        solved, shift, violation = incumbent
+        passed = violation <= self.solver_settings.feasibility_tol
+        info["incumbent"] = (
+            f"previous plan shifted by {shift} step(s): violation {violation:.3g}"
+            + ("" if passed else " (rejected)")
+        )
+        if not passed or (best is not None and best.result.f <= solved.result.f):
+            return best
+        info["incumbent_used"] = True
+        return solved
+
+    def _incumbent(
+        self, observation: Observation, cycle: Cycle
+    ) -> tuple[Solved, int, float] | None:
+        """Last cycle's plan shifted to this cycle and evaluated on its problem.
+
+        The shifted plan's missing last steps hold its last input, or else brake
+        comfortably (which keeps a terminal "can stop before the line" row that held:
+        the stopping point does not move); the first that passes the check is taken.
+
+        Returns:
+            ``(solved, shift [steps], largest constraint violation [m, m/s])``; ``None``
+            without a last plan from the optimiser.
+        """
+        previous = self._last_plan
+        if previous is None or previous.fallback or not previous.branches:
+            return None
+        orders = tuple(previous.info.get("orders", ()))
+        if orders not in self.combinations or len(previous.branches) != self.spec.n_branches:
+            return None
+        n = self.spec.n_steps
+        shift = int(np.searchsorted(previous.branches[0].av.t_s, observation.t_s - 1e-9))
+        if shift >= n:
+            return None
+        problem = self.problem(orders)
+        brake = -self.scenario.settings.ego.comfort_brake_mps2
+        found: tuple[Solved, int, float] | None = None
+        for tail in (None, brake):
+            w = np.empty((n, self.spec.n_branches))
+            for j, branch in enumerate(previous.branches):
+                u = np.asarray(branch.av.u_mps2, dtype=float)[shift:n]
+                pad = np.full(n - len(u), u[-1] if tail is None else tail)
+                w[:, j] = np.concatenate([u, pad])
+            start = time.perf_counter()
+            x = np.asarray(problem.rollout(w, cycle.p)).ravel()
+            violation = problem.violation(x, cycle.p)
+            if found is not None and violation >= found[2]:
+                continue
+            f = problem.objective(x, cycle.p)
+            elapsed = (time.perf_counter() - start) * 1e3
+            empty = np.zeros(0)
+            result = NlpResult("incumbent", True, x, f, empty, empty, 0, elapsed, "incumbent")
+            found = (Solved(orders, result, problem.predict(x, cycle.p)), shift, violation)
+            if violation <= self.solver_settings.feasibility_tol:
+                break
+        return found
 
     def _attempts(
         self,
@@ -780,13 +897,25 @@ class TreeMpcPlanner:
         )
 
     def _fallback(
-        self, observation: Observation, reason: str, start: float, info: dict[str, Any]
+        self,
+        observation: Observation,
+        reason: str,
+        start: float,
+        info: dict[str, Any],
+        cycle: Cycle | None = None,
     ) -> Plan:
-        """The previous plan shifted by one period if it was feasible, else comfort braking."""
+        """The previous plan shifted by one period if it was feasible, else comfort braking.
+
+        With ``cycle`` (the deadline cut the search and the shifted plan, the incumbent,
+        did not pass the constraint check on it): comfortable braking, checked against
+        every combination of the cycle (``info["braking_check"]``).
+        """
         previous = self._last_plan
         branches: tuple[BranchPlan, ...] = ()
         u0 = None
-        if previous is not None and not previous.fallback and previous.branches:
+        if cycle is not None:
+            info["braking_check"] = self._braking_check(observation, cycle)
+        elif previous is not None and not previous.fallback and previous.branches:
             branch = self._fallback_branch(observation, previous)
             shift = int(np.searchsorted(branch.av.t_s, observation.t_s - 1e-9))
             if shift < len(branch.av.u_mps2):
@@ -806,6 +935,34 @@ class TreeMpcPlanner:
             fallback=True,
             info=info,
         )
+
+    def _braking_check(self, observation: Observation, cycle: Cycle) -> dict[str, Any]:
+        """Comfortable braking (to a standstill) evaluated on the cycle's combinations.
+
+        Returns:
+            ``passed`` (some combination's constraints hold within the feasibility
+            tolerance), ``orders`` (the combination with the smallest violation) and
+            ``violation`` [m, m/s].
+        """
+        n, n_br = self.spec.n_steps, self.spec.n_branches
+        brake = self.scenario.settings.ego.comfort_brake_mps2
+        # brake until the speed reaches zero, then hold it (the model has no reverse)
+        steps = observation.ego.v_mps / max(brake, 1e-9) / self.dt_s
+        k = np.arange(n)
+        u = -brake * np.clip(steps - k, 0.0, 1.0)
+        w = np.repeat(u[:, None], n_br, axis=1)
+        best: tuple[float, Orders] | None = None
+        for orders in cycle.combinations:
+            problem = self.problem(orders)
+            violation = problem.violation(np.asarray(problem.rollout(w, cycle.p)).ravel(), cycle.p)
+            if best is None or violation < best[0]:
+                best = (violation, orders)
+        assert best is not None
+        return {
+            "passed": bool(best[0] <= self.solver_settings.feasibility_tol),
+            "orders": list(best[1]),
+            "violation": float(best[0]),
+        }
 
     def _fallback_branch(self, observation: Observation, previous: Plan) -> BranchPlan:
         if observation.branch is not None:

@@ -358,6 +358,7 @@ class TreeProblem:
         x = self.nlp["x"]
         self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
         self._constraints = ca.Function("constraints", [x, pvec], [self.nlp["g"]])
+        self._objective = ca.Function("objective", [x, pvec], [self.nlp["f"]])
         self._rollout = self._build_rollout(p, pvec)
         index = np.arange(self.n_x).reshape(spec.n_steps, self.stage_size)
         self._w_index = index[:, : spec.n_branches]
@@ -717,6 +718,10 @@ class TreeProblem:
         if not np.all(np.isfinite(values)):
             return float("inf")
         return float(max(0.0, np.max(self._lower - values), np.max(values - self._upper)))
+
+    def objective(self, x: Any, p: Any) -> float:
+        """The objective at a primal point (the solvers' ``f``)."""
+        return float(self._objective(x, p))
 
     def predict(self, x: np.ndarray, p: Any) -> Prediction:
         """The trajectories, probabilities and costs at a primal point."""

@@ -1,0 +1,73 @@
+"""The time budget of one planning cycle (``planner.deadline_ms``).
+
+The planner checks the budget between solves, never inside one: a solve that has started
+runs to its end (HPIPM's QPs ~1.6 ms each, SQP a few of them, Ipopt 20-100 ms, capped by
+``SolverSettings.max_cpu_time_s``). Before a solve the planner also asks whether the
+last measured time of the same kind of solve still fits (:meth:`Budget.fits`), so the
+overrun is at most one solve whose time was not foreseen. With an infinite budget no
+clock is read and nothing changes: the exhaustive search of the planner without a
+deadline, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from .problem import Orders
+
+#: ``status`` prefix of a combination the deadline left (partly) unsolved.
+CUT = "cut"
+
+
+@dataclass
+class Budget:
+    """The clock of one cycle.
+
+    Attributes:
+        start_s: ``time.perf_counter()`` (monotonic) at the start of ``plan()`` [s].
+        budget_ms: the time budget [ms] (``inf``: none).
+        unsolved: the combinations the deadline left unsolved, in visiting order.
+    """
+
+    start_s: float
+    budget_ms: float = math.inf
+    unsolved: list[Orders] = field(default_factory=list)
+
+    @property
+    def finite(self) -> bool:
+        """There is a budget at all."""
+        return math.isfinite(self.budget_ms)
+
+    def elapsed_ms(self) -> float:
+        """Time since the start of the cycle [ms]."""
+        return (time.perf_counter() - self.start_s) * 1e3
+
+    def fits(self, expected_ms: float = 0.0) -> bool:
+        """A step expected to take ``expected_ms`` [ms] ends within the budget.
+
+        Always true with an infinite budget (no clock read).
+        """
+        if not self.finite:
+            return True
+        return self.elapsed_ms() + expected_ms < self.budget_ms
+
+    def cut(self, orders: Orders) -> None:
+        """Record a combination the deadline leaves unsolved."""
+        if orders not in self.unsolved:
+            self.unsolved.append(orders)
+
+    @property
+    def was_cut(self) -> bool:
+        """The deadline cut the search."""
+        return bool(self.unsolved)
+
+    def to_info(self) -> dict[str, object]:
+        """The cycle's deadline fields of ``Plan.info`` (JSON-ready; ``inf`` as ``None``)."""
+        return {
+            "deadline_ms": self.budget_ms if self.finite else None,
+            "deadline_cut": self.was_cut,
+            "unsolved": [list(orders) for orders in self.unsolved],
+            "budget_used_ms": self.elapsed_ms(),
+        }

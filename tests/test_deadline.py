@@ -1,0 +1,99 @@
+"""The planning cycle's time budget (``planner.deadline_ms``, README "Real-time planning").
+
+Structure only, no timing: a budget too small for any solve cuts the whole search and
+the plan is the verified incumbent (last plan shifted) or comfortable braking; a budget
+that never runs out gives the plans of the exhaustive search bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from benchmarks.problems import Case, load_cases
+from sumo_branch.planners import make_planner
+from sumo_branch.planners.mpc import TreeMpcPlanner
+from tests.plan_checks import check_plan
+
+#: A budget no solve fits in [ms].
+TINY_MS = 1e-3
+
+
+@pytest.fixture(scope="module")
+def cases() -> dict[str, Case]:
+    return {case.name: case for case in load_cases()}
+
+
+def _planner(case: Case, name: str = "branch") -> TreeMpcPlanner:
+    planner = make_planner(name, case.load_scenario())
+    assert isinstance(planner, TreeMpcPlanner)
+    return planner
+
+
+def test_shipped_scenarios_plan_without_a_deadline(cases: dict[str, Case]) -> None:
+    scenario = cases["merge_keep"].load_scenario()
+    assert math.isinf(scenario.settings.planner.budget_ms)
+    default = scenario.with_overrides(**{"planner.deadline_ms": None})
+    assert default.settings.planner.budget_ms == 0.5 * default.settings.planner.period_s * 1e3
+    with pytest.raises(Exception, match="deadline_ms"):
+        scenario.with_overrides(**{"planner.deadline_ms": 0.0})
+
+
+@pytest.mark.parametrize("name", ["merge_keep", "intersection_cross", "traffic_light_red"])
+def test_a_tiny_budget_returns_the_shifted_plan_when_it_passes(
+    cases: dict[str, Case], name: str
+) -> None:
+    case = cases[name]
+    scenario = case.load_scenario()
+    planner = _planner(case)
+    first = planner.plan(case.observations[0])
+    planner.deadline_ms = TINY_MS
+    obs = case.observations[1]
+    plan = planner.plan(obs)
+    info = plan.info
+    assert info["deadline_cut"] and info["deadline_ms"] == TINY_MS
+    assert info["budget_used_ms"] > TINY_MS
+    every = [c["orders"] for c in info["combinations"]]
+    assert sorted(info["unsolved"]) == sorted(every)  # not one solve fitted
+    assert all(c["status"].startswith("cut") for c in info["combinations"])
+    assert info["incumbent_used"] and info["orders"] == first.info["orders"]
+    check_plan(plan, scenario, obs)  # the incumbent passes the constraint check
+    likeliest = max(first.branches, key=lambda b: b.probability)
+    shift = round((obs.t_s - first.branches[0].av.t_s[0]) / scenario.settings.planner.dt_s)
+    assert plan.u0_mps2 == pytest.approx(likeliest.av.u_mps2[shift], abs=1e-9)
+
+
+def test_a_tiny_budget_without_a_plan_brakes_and_checks_the_braking(
+    cases: dict[str, Case],
+) -> None:
+    case = cases["intersection_cross"]
+    scenario = case.load_scenario()
+    planner = _planner(case)
+    planner.deadline_ms = TINY_MS
+    plan = planner.plan(case.observations[0])
+    assert plan.fallback and plan.status == "fallback: cut: deadline"
+    assert plan.info["deadline_cut"] and plan.info["incumbent"] == "none"
+    assert plan.u0_mps2 == -scenario.settings.ego.comfort_brake_mps2
+    assert plan.info["braking_check"]["passed"]
+    # the next cycle without a deadline: the planner goes on as if nothing had happened
+    planner.deadline_ms = math.inf
+    again = planner.plan(case.observations[1])
+    assert not again.fallback and "deadline_cut" not in again.info
+
+
+@pytest.mark.parametrize("name", ["merge_fast", "traffic_light_green"])
+def test_a_budget_that_never_runs_out_is_the_exhaustive_search(
+    cases: dict[str, Case], name: str
+) -> None:
+    case = cases[name]
+    exhaustive, clocked = _planner(case), _planner(case)
+    clocked.deadline_ms = 1e9  # every check reads the clock, none cuts
+    for obs in case.observations[:12]:
+        a, b = exhaustive.plan(obs), clocked.plan(obs)
+        assert a.u0_mps2 == b.u0_mps2 and a.cost == b.cost
+        assert a.info.get("orders") == b.info.get("orders")
+        assert [c["status"] for c in a.info["combinations"]] == [
+            c["status"] for c in b.info["combinations"]
+        ]
+        assert "deadline_cut" not in a.info and b.info["deadline_cut"] is False
