@@ -27,9 +27,16 @@ Every planning cycle the planner
    fallback: the previous plan shifted by one period if it was feasible, else the
    comfortable braking ``-ego.comfort_brake_mps2``. ``plan()`` never raises.
 
+The cycle has a time budget (``planner.deadline_ms``, :mod:`.deadline`), checked between
+solves: once it is spent the remaining combinations are left (``cut``) and the plan is
+the best that passes the constraint check: a solved combination, last cycle's plan
+shifted (the *incumbent*, checked on this cycle's problem), else the fallback's
+comfortable braking, checked too. The visiting order stays the exhaustive search's, so
+``deadline_ms = inf`` gives its plans bit for bit.
+
 ``Plan.info["combinations"]`` lists every combination of the cycle with what happened to
-it: solved (status, cost, iterations, attempts, time, solver), ``pruned: <reason>`` or
-``bounded: <bound> >= <best cost>``.
+it: solved (status, cost, iterations, attempts, time, solver), ``pruned: <reason>``,
+``bounded: <bound> >= <best cost>`` or ``cut: ...`` (the deadline).
 
 The variants differ only in how they fill the tree (:class:`TreeMpcConfig`):
 
