@@ -89,7 +89,7 @@ from .problem import (
     tree_problem,
 )
 from .pruning import OrderRelaxations
-from .solver import IPOPT, SQP, SQP_QUICK, SolverSettings
+from .solver import IPOPT, SQP, SQP_QUICK, STOPPED_STATUS, SolverSettings, set_wall_deadline
 
 #: Order-aware initial guess: fractions of the AV's acceleration / comfortable braking.
 GUESS_ACCEL_FRACTION = 0.8
@@ -209,11 +209,15 @@ class TreeMpcPlanner:
         start = time.perf_counter()
         self.last_cycle = None
         self._budget = Budget(start, self.deadline_ms)
+        if self._budget.finite:
+            set_wall_deadline(start + self.deadline_ms * 1e-3)
         try:
             plan = self._plan(observation, start)
         except Exception as err:  # the loop must go on: report, fall back
             reason = f"error: {type(err).__name__}: {err}".splitlines()[0]
             plan = self._fallback(observation, reason, start, {"error": reason})
+        finally:
+            set_wall_deadline(float("inf"))
         if self._budget.finite:
             plan.info.update(self._budget.to_info())
         self._last_plan = plan
@@ -319,19 +323,19 @@ class TreeMpcPlanner:
         if self._best_orders in queue:
             queue.remove(self._best_orders)
             queue = [self._best_orders, *sorted(queue, key=self._last_cost)]
-        elif len(queue) > 1:
+        elif len(queue) > 1 and self._budget.fits():  # the bounds cost ~5 ms each
             queue.sort(key=bound.of)
         every = self.solver_settings.rescue_every_combination
         unsolved: list[Orders] = []
         budget = self._budget
         for orders in queue:
+            if not budget.fits():  # before the bound: it costs time too
+                entries[orders] = CombinationRecord(orders, f"{CUT}: deadline")
+                budget.cut(orders)
+                continue
             if best is not None and bound.exceeds(orders, best.result.f):
                 status = f"bounded: {bound.value(orders):.6g} >= {best.result.f:.6g}"
                 entries[orders] = CombinationRecord(orders, status)
-                continue
-            if not budget.fits():
-                entries[orders] = CombinationRecord(orders, f"{CUT}: deadline")
-                budget.cut(orders)
                 continue
             if orders == self._best_orders:
                 route = SolverRoute.SQP_THEN_IPOPT
@@ -366,6 +370,8 @@ class TreeMpcPlanner:
                 first = entries[orders]
                 best, _ = self._try(orders, observation, cycle, best, entries, SolverRoute.IPOPT)
                 entries[orders] = first.then(entries[orders])
+                if entries[orders].status.startswith(CUT):  # Ipopt stopped at the deadline
+                    budget.cut(orders)
         for orders in unsolved:
             if entries[orders].cost is None and not entries[orders].status.startswith(CUT):
                 self._warm.pop(orders, None)
@@ -450,11 +456,17 @@ class TreeMpcPlanner:
             start = w if column is None else w[:, [column]]
             lam = duals if attempts == 0 and method != IPOPT else None
             result = problem.solve(p, problem.rollout(start, p), method, *(lam or ()))
-            if budget.finite:
-                self._solve_time_ms[(method, column is None)] = result.solve_ms
             attempts += 1
             iterations += result.iterations
             elapsed += result.solve_ms
+            if result.status == STOPPED_STATUS:  # the deadline stopped Ipopt
+                status = f"{CUT}: deadline stopped {method} after {result.iterations} iterations"
+                entry = CombinationRecord(
+                    orders, status, None, iterations, attempts, elapsed, NOT_SOLVED
+                )
+                return None, None, entry
+            if budget.finite:
+                self._solve_time_ms[(method, column is None)] = result.solve_ms
             if result.success:
                 break
         assert result is not None

@@ -20,6 +20,12 @@ below ~20 ms; FATROP (in CasADi's wheel) needs ~15 interior-point iterations of 
 where warm SQP needs one or two QPs; ``qrqp`` is a dense active-set method, 20 ms per QP
 here; function evaluation is under 10 % of a solve, so JIT compilation would not pay.
 
+An Ipopt solve also stops at the planning cycle's deadline (:func:`set_wall_deadline`):
+a callback after each of its iterations (~1.5 ms at the merge's size) ends it with
+``User_Requested_Stop`` once the monotonic clock passes the deadline, so a rescue cannot
+overrun the cycle's budget by more than one iteration. Without a deadline (``inf``) the
+callback answers "go on" and changes nothing.
+
 The HPIPM QPs and the SQP steps stop at tolerances well below what the plan needs
 (first input 1e-3 m/s^2, cost 1e-4 relative; the benchmark checks both against a
 tight-tolerance Ipopt solution of every recorded problem).
@@ -27,6 +33,7 @@ tight-tolerance Ipopt solution of every recorded problem).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -36,6 +43,9 @@ import numpy as np
 
 #: Ipopt return statuses accepted as a solution.
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+
+#: Ipopt's status when the deadline stopped it (:func:`set_wall_deadline`).
+STOPPED_STATUS = "User_Requested_Stop"
 
 SQP = "sqp"
 #: The SQP route with the short iteration limit (a first try from a guess that may fail).
@@ -189,9 +199,54 @@ class NlpResult:
         return replace(self, violation=violation)
 
 
+#: ``time.perf_counter()`` [s] after which a running Ipopt solve stops (``inf``: never).
+_wall_deadline = [math.inf]
+#: The deadline callbacks of the Ipopt solvers (CasADi does not keep them alive).
+_callbacks: list[ca.Callback] = []
+
+
+def set_wall_deadline(t_s: float) -> None:
+    """Stop every Ipopt solve after ``time.perf_counter()`` reaches ``t_s`` [s] (``inf``:
+    never; the planner sets it for a cycle and resets it to ``inf`` after)."""
+    _wall_deadline[0] = t_s
+
+
+class _DeadlineCallback(ca.Callback):
+    """Ipopt's iteration callback: "stop" (1) once the wall deadline has passed."""
+
+    def __init__(self, name: str, nx: int, ng: int, np_: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "f": 1, "lam_p": np_}
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        size = self._sizes.get(ca.nlpsol_out(i))
+        return ca.Sparsity(0, 0) if size is None else ca.Sparsity.dense(size, 1)
+
+    def eval(self, arg: Any) -> list[int]:
+        return [int(time.perf_counter() > _wall_deadline[0])]
+
+
 def make_ipopt(name: str, nlp: dict[str, ca.SX], settings: SolverSettings) -> ca.Function:
-    """An Ipopt ``nlpsol`` for the NLP ``{x, p, f, g}``."""
-    return ca.nlpsol(name, "ipopt", nlp, settings.ipopt_options())
+    """An Ipopt ``nlpsol`` for the NLP ``{x, p, f, g}`` (stopped at the wall deadline)."""
+    callback = _DeadlineCallback(
+        f"{name}_deadline", nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel()
+    )
+    _callbacks.append(callback)
+    options = {**settings.ipopt_options(), "iteration_callback": callback}
+    return ca.nlpsol(name, "ipopt", nlp, options)
 
 
 def make_sqp(
