@@ -69,6 +69,18 @@ TARGETS = {
     "real_time_factor_min": 20.0,
 }
 QUICK_CASES = ("merge_keep", "intersection_cross", "traffic_light_red")
+#: The default route's time budget per cycle [ms] (the planner's default,
+#: ``planner.deadline_ms``: half the 0.2 s period); ``--deadline-ms inf`` is exhaustive.
+DEADLINE_MS = 100.0
+#: A cycle that ends later than ``deadline + DEADLINE_SLACK_MS`` is an overrun [ms]. The
+#: planner checks the budget between solves and Ipopt after each iteration, so a cycle
+#: may end one SQP solve after it (up to 12 QPs of ~1.6 ms, more on a loaded host) plus
+#: one Ipopt iteration and the cut cycle's incumbent check (1-10 ms). Measured: at most
+#: 4.3 ms after the deadline in ``--quick`` at a load average of 2-4 on 2 cores (103 ms
+#: before Ipopt stopped at the deadline).
+DEADLINE_SLACK_MS = 50.0
+#: Runs of the calibration solve (:func:`calibrate`); the document keeps their median.
+CALIBRATION_RUNS = 5
 
 
 @dataclass
@@ -83,6 +95,18 @@ class CycleRecord:
     u0: float
     cost: float
     phase: str
+    deadline_cut: bool = False
+    unsolved: list[list[str]] = field(default_factory=list)
+    incumbent_used: bool = False
+    combinations: list[dict[str, Any]] = field(default_factory=list)
+
+
+def combination_outcome(status: str, cost: float | None) -> str:
+    """``solved``, ``pruned``, ``bounded``, ``cut`` (the deadline) or ``failed``."""
+    for outcome in ("pruned", "bounded", "cut"):
+        if status.startswith(outcome):
+            return outcome
+    return "solved" if cost is not None else "failed"
 
 
 @dataclass
@@ -103,6 +127,15 @@ def _single_threaded() -> None:
 
 def _record(index: int, t_s: float, plan: Any) -> CycleRecord:
     cost = float(plan.cost) if math.isfinite(plan.cost) else float("nan")
+    combinations = [
+        {
+            "orders": list(c["orders"]),
+            "outcome": combination_outcome(str(c["status"]), c.get("cost")),
+            "ms": float(c.get("solve_ms", 0.0)),
+            "cost": c.get("cost"),
+        }
+        for c in plan.info.get("combinations", [])
+    ]
     return CycleRecord(
         index,
         t_s,
@@ -112,11 +145,19 @@ def _record(index: int, t_s: float, plan: Any) -> CycleRecord:
         float(plan.u0_mps2),
         cost,
         str(plan.info.get("phase", "")),
+        bool(plan.info.get("deadline_cut", False)),
+        [list(o) for o in plan.info.get("unsolved", [])],
+        bool(plan.info.get("incumbent_used", False)),
+        combinations,
     )
 
 
 def time_default(
-    case: Case, planner_name: str, limit: int | None = None, builds: dict[str, float] | None = None
+    case: Case,
+    planner_name: str,
+    limit: int | None = None,
+    builds: dict[str, float] | None = None,
+    deadline_ms: float | None = None,
 ) -> CaseRun:
     """Replay a case with the project's planner (built first, not timed) and time it.
 
@@ -126,10 +167,14 @@ def time_default(
         limit: replay only the first cycles.
         builds: if given, the planner's construction time [s] is stored under the
             scenario's name the first time (the problems are built once per process).
+        deadline_ms: the planner's time budget per cycle [ms] (``None``: the scenario's,
+            ``inf`` in the shipped ones).
     """
     from sumo_branch.planners import make_planner
 
     scenario = case.load_scenario()
+    if deadline_ms is not None:
+        scenario = scenario.with_overrides(**{"planner.deadline_ms": deadline_ms})
     start = time.perf_counter()
     planner = make_planner(planner_name, scenario)
     if builds is not None:
@@ -250,6 +295,41 @@ def closed_loop(scenario_name: str, repeats: int = LOOP_REPEATS) -> dict[str, An
     }
 
 
+def calibrate(runs: int = CALIBRATION_RUNS) -> dict[str, Any]:
+    """One fixed Ipopt solve timed ``runs`` times (after one untimed): the host's speed.
+
+    The problem: cycle 0 of the case ``merge_keep`` (three branches, before the
+    branching), the first order combination, Ipopt (the project's options) from the
+    order-aware guess. Runs on different hosts compare by their ratio to it.
+    """
+    from sumo_branch.planners import make_planner
+    from sumo_branch.planners.mpc.problem import AHEAD
+    from sumo_branch.planners.mpc.solver import IPOPT
+
+    from .problems import load_case
+
+    case = load_case(PROBLEM_DIR / "merge_keep.json")
+    planner = make_planner("branch", case.load_scenario())
+    observation = case.observations[0]
+    cycle = planner._cycle(observation, planner._branching_estimate(observation))
+    orders = cycle.combinations[0]
+    problem = planner.problem(orders)
+    x0 = problem.rollout(planner.order_guess(orders, cycle.tree.k_known, AHEAD), cycle.p)
+    problem.solve(cycle.p, x0, IPOPT)
+    times = []
+    for _ in range(max(1, runs)):
+        start = time.perf_counter()
+        result = problem.solve(cycle.p, x0, IPOPT)
+        times.append((time.perf_counter() - start) * 1e3)
+    return {
+        "problem": f"merge_keep cycle 0, orders {'/'.join(orders)}, Ipopt from the guess",
+        "ms": float(np.median(times)),
+        "runs_ms": times,
+        "iterations": result.iterations,
+        "status": result.status,
+    }
+
+
 # -- statistics -------------------------------------------------------------------------
 def _matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool, float, float]:
     """Whether a cycle's answer matches the tight solution; ``(ok, |du0|, dcost_rel)``."""
@@ -263,18 +343,37 @@ def _matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool, float
     return du0 <= U0_TOL_MPS2 and dcost <= COST_TOL_REL, du0, dcost
 
 
+def _first_cuts(records: Sequence[dict[str, Any]]) -> dict[str, int]:
+    """Per case the first cycle the deadline cut (later cycles have another history)."""
+    first: dict[str, int] = {}
+    for r in records:
+        if r.get("deadline_cut"):
+            first[r["case"]] = min(first.get(r["case"], r["index"]), r["index"])
+    return first
+
+
 def _route_stats(
     records: Sequence[dict[str, Any]], truths: dict[tuple[str, int], dict[str, Any]]
 ) -> dict[str, Any]:
+    """A route's statistics; sets each record's ``answer`` (``match``, ``mismatch``,
+    ``after cut``: from the first cycle the deadline cut on, the history is not the one
+    the tight solutions were computed on, so such cycles are not checked; ``-``: none)."""
     ms = np.array([r["ms"] for r in records], dtype=float)
     iterations = np.array([r["iterations"] for r in records], dtype=float)
-    checked = mismatches = 0
+    checked = mismatches = after_cut = 0
     max_du0 = max_dcost = 0.0
+    first_cut = _first_cuts(records)
     for r in records:
         truth = truths.get((r["case"], r["index"]))
+        r["answer"] = "-"
         if truth is None:
             continue
+        if r["index"] >= first_cut.get(r["case"], math.inf):
+            r["answer"] = "after cut"
+            after_cut += 1
+            continue
         ok, du0, dcost = _matches(r, truth)
+        r["answer"] = "match" if ok else "mismatch"
         checked += 1
         mismatches += not ok
         max_du0, max_dcost = max(max_du0, du0), max(max_dcost, dcost)
@@ -288,6 +387,7 @@ def _route_stats(
         "iterations_total": int(iterations.sum()),
         "fallbacks": fallbacks,
         "checked_cycles": checked,
+        "unchecked_after_cut": after_cut,
         "answer_mismatches": mismatches,
         "failures": fallbacks + mismatches,
         "max_du0_mps2": _finite(max_du0),
@@ -299,18 +399,70 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def _json_ready(record: dict[str, Any]) -> dict[str, Any]:
+    """A cycle record with its non-finite numbers as ``None`` (strict JSON)."""
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()
+    }
+
+
+def _deadline_stats(
+    records: Sequence[dict[str, Any]],
+    exhaustive: dict[tuple[str, int], dict[str, Any]],
+    deadline_ms: float | None,
+) -> dict[str, Any]:
+    """The default route's deadline figures; sets each record's ``overrun``.
+
+    Args:
+        records: the default route's cycles (``ms``, ``cost``, ``deadline_cut``).
+        exhaustive: per (case, cycle) the exhaustive search's record (the checking
+            workers' replay with ``deadline_ms = inf``).
+        deadline_ms: the budget (``None``: none).
+    """
+    limit = math.inf if deadline_ms is None else deadline_ms + DEADLINE_SLACK_MS
+    over = [r["ms"] - deadline_ms for r in records] if deadline_ms is not None else []
+    lost, lost_rel, fell_back = 0.0, 0.0, 0
+    compared = 0
+    for r in records:
+        r["overrun"] = r["ms"] > limit
+        inf_record = exhaustive.get((r["case"], r["index"]))
+        if inf_record is None or not r.get("deadline_cut"):
+            continue
+        compared += 1
+        if not math.isfinite(r["cost"]) and math.isfinite(inf_record["cost"]):
+            fell_back += 1
+        elif math.isfinite(r["cost"]) and math.isfinite(inf_record["cost"]):
+            lost += r["cost"] - inf_record["cost"]
+            gap = (r["cost"] - inf_record["cost"]) / max(abs(inf_record["cost"]), 1.0)
+            lost_rel = max(lost_rel, gap)
+    return {
+        "deadline_ms": deadline_ms,
+        "slack_ms": DEADLINE_SLACK_MS,
+        "cut_cycles": int(sum(bool(r.get("deadline_cut")) for r in records)),
+        "overruns": int(sum(r["overrun"] for r in records)),
+        "max_over_deadline_ms": float(max(over)) if over else None,
+        "cut_cycles_compared": compared,
+        "cost_lost": lost,
+        "cost_lost_max_rel": lost_rel,
+        "cut_fallbacks": fell_back,
+    }
+
+
 def summarise(
     default_runs: list[CaseRun],
     checks: list[dict[str, Any]],
     loops: list[dict[str, Any]],
     settings: dict[str, Any],
+    calibration: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The benchmark's JSON document."""
     truths: dict[tuple[str, str, int], dict[str, Any]] = {}
+    exhaustive: dict[tuple[str, str, int], dict[str, Any]] = {}
     references: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for item in checks:
         for index, check in item["checks"].items():
             truths[(item["planner"], item["case"], int(index))] = check["truth"]
+            exhaustive[(item["planner"], item["case"], int(index))] = check["default"]
         for index, record in item["references"].items():
             references.setdefault((item["planner"], item["case"]), []).append(
                 {**record, "case": item["case"], "index": int(index)}
@@ -332,12 +484,19 @@ def summarise(
             if base:
                 ratios.append(r["ms"] / base)
         ref_stats = _route_stats(ref_records, planner_truths) if ref_records else None
+        default_stats = _route_stats(default_records, planner_truths)
+        planner_exhaustive = {
+            (case, index): r for (p, case, index), r in exhaustive.items() if p == planner
+        }
+        deadline = _deadline_stats(default_records, planner_exhaustive, settings["deadline_ms"])
         rows.append(
             {
                 "scenario": scenario,
                 "planner": planner,
                 "cases": [run.case for run in runs],
-                "default": _route_stats(default_records, planner_truths),
+                "default": default_stats,
+                "deadline": deadline,
+                "default_cycles": [_json_ready(r) for r in default_records],
                 "reference": ref_stats,
                 "ratio_median": float(np.median(ratios)) if ratios else None,
                 "ratio_min": float(np.min(ratios)) if ratios else None,
@@ -367,6 +526,13 @@ def summarise(
         for row in rows
     )
     document["targets"] = _targets(rows, loops)
+    document["deadline"] = {
+        "deadline_ms": settings["deadline_ms"],
+        "slack_ms": DEADLINE_SLACK_MS,
+        "cut_cycles": sum(row["deadline"]["cut_cycles"] for row in rows),
+        "overruns": sum(row["deadline"]["overruns"] for row in rows),
+    }
+    document["calibration"] = calibration
     return document
 
 
@@ -426,8 +592,18 @@ def run(
     workers: int = 2,
     reference_every: int = 10,
     progress: bool = True,
+    deadline_ms: float = DEADLINE_MS,
 ) -> dict[str, Any]:
-    """Run the benchmark and return its document (see the module docstring)."""
+    """Run the benchmark and return its document (see the module docstring).
+
+    Args:
+        quick: the CI mode (Branch MPC, three cases, a few checks).
+        planners: the planners.
+        workers: worker processes of the checks and the reference.
+        reference_every: the reference runs on every n-th cycle.
+        progress: progress lines on stderr.
+        deadline_ms: the default route's budget per cycle [ms] (``inf``: exhaustive).
+    """
     cases = load_cases()
     if quick:
         cases = [c for c in cases if c.name in QUICK_CASES]
@@ -438,6 +614,7 @@ def run(
         "cases": [c.name for c in cases],
         "reference_every": reference_every,
         "workers": workers,
+        "deadline_ms": deadline_ms if math.isfinite(deadline_ms) else None,
     }
 
     def note(message: str) -> None:
@@ -448,7 +625,7 @@ def run(
     builds: dict[str, float] = {}
     for planner_name in planners:
         for case in cases:
-            run_ = time_default(case, planner_name, builds=builds)
+            run_ = time_default(case, planner_name, builds=builds, deadline_ms=deadline_ms)
             default_runs.append(run_)
             ms = np.array([c.ms for c in run_.cycles])
             note(f"default {planner_name:<12} {case.name:<22} median {np.median(ms):7.2f} ms")
@@ -464,6 +641,8 @@ def run(
                 reference_at = list(range(offset, n, reference_every))
                 check = list(range(n))
             tasks.append((case.name, planner_name, check, reference_at, None))
+    calibration = calibrate()
+    note(f"calibration: one Ipopt solve {calibration['ms']:.1f} ms (median of 5)")
     scenarios = sorted({c.scenario for c in cases})
     with ProcessPoolExecutor(max_workers=1) as pool:  # a fresh worker, alone
         repeats = 1 if quick else LOOP_REPEATS
@@ -476,7 +655,7 @@ def run(
         for item in pool.map(check_case, tasks):
             note(f"checked {item['planner']:<12} {item['case']:<22} ({len(item['checks'])} cycles)")
             checks.append(item)
-    return summarise(default_runs, checks, loops, settings)
+    return summarise(default_runs, checks, loops, settings, calibration)
 
 
 def _first_known(runs: list[CaseRun], planner: str, case: str) -> int:
@@ -525,9 +704,9 @@ def format_markdown(document: dict[str, Any]) -> str:
         f"CasADi {machine['casadi']}{measured}; {document['mode']} run, reference every "
         f"{document['settings']['reference_every']}th cycle.",
         "",
-        "| scenario | planner | median | p95 | max | failures / checked | reference median |"
-        " reference p95 | ratio (median, min) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| scenario | planner | median | p95 | max | failures / checked | cut / overruns |"
+        " reference median | reference p95 | ratio (median, min) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
     def fmt(x: Any, spec: str) -> str:
@@ -535,10 +714,13 @@ def format_markdown(document: dict[str, Any]) -> str:
 
     for row in document["results"]:
         default, reference = row["default"], row["reference"] or {}
+        # documents saved before the deadline existed have no such figures: "-"
+        deadline = row.get("deadline") or {}
         lines.append(
             f"| {row['scenario']} | {row['planner']} | {fmt(default['median_ms'], '.2f')} | "
             f"{fmt(default['p95_ms'], '.1f')} | {fmt(default['max_ms'], '.0f')} | "
             f"{default['failures']} / {default['checked_cycles']} | "
+            f"{fmt(deadline.get('cut_cycles'), 'd')} / {fmt(deadline.get('overruns'), 'd')} | "
             f"{fmt(reference.get('median_ms'), '.0f')} | {fmt(reference.get('p95_ms'), '.0f')} | "
             f"{fmt(row['ratio_median'], '.0f')}x, {fmt(row['ratio_min'], '.0f')}x |"
         )
@@ -553,7 +735,28 @@ def format_markdown(document: dict[str, Any]) -> str:
         f"- peak memory (`ru_maxrss`): closed-loop worker {memory['worker']:.0f} MB, "
         f"benchmark process {memory['benchmark']:.0f} MB"
     )
+    lines.extend(_deadline_lines(document, "- "))
     return "\n".join(lines)
+
+
+def _deadline_lines(document: dict[str, Any], prefix: str) -> list[str]:
+    """The deadline and calibration lines (none for documents saved before them)."""
+    lines = []
+    deadline = document.get("deadline")
+    if deadline is not None:
+        budget = deadline["deadline_ms"]
+        lines.append(
+            f"{prefix}deadline {'inf' if budget is None else f'{budget:g} ms'} (slack "
+            f"{deadline['slack_ms']:g} ms): {deadline['cut_cycles']} cycles cut, "
+            f"{deadline['overruns']} overruns"
+        )
+    calibration = document.get("calibration")
+    if calibration is not None:
+        lines.append(
+            f"{prefix}calibration (one fixed Ipopt solve, median of "
+            f"{len(calibration['runs_ms'])}): {calibration['ms']:.1f} ms"
+        )
+    return lines
 
 
 def format_table(document: dict[str, Any]) -> str:
@@ -592,6 +795,19 @@ def format_table(document: dict[str, Any]) -> str:
         f"peak memory (ru_maxrss): closed-loop worker {fmt(memory['worker'], '.0f')} MB, "
         f"benchmark process {fmt(memory['benchmark'], '.0f')} MB"
     )
+    for row in document["results"]:
+        deadline = row.get("deadline")
+        if deadline is None:
+            continue
+        lines.append(
+            f"deadline {row['scenario']:<14}{row['planner']:<13}cut {deadline['cut_cycles']}, "
+            f"overruns {deadline['overruns']}, max over the deadline "
+            f"{fmt(deadline['max_over_deadline_ms'], '.1f')} ms, cost lost "
+            f"{deadline['cost_lost']:.3g} on {deadline['cut_cycles_compared']} compared cycles "
+            f"(max {deadline['cost_lost_max_rel']:.2g} relative), fallbacks "
+            f"{deadline['cut_fallbacks']}"
+        )
+    lines.extend(_deadline_lines(document, ""))
     lines.append(f"answers match the tight solution: {document['answers_match']}")
     for name, target in document["targets"].items():
         met = {True: "met", False: "NOT met", None: "-"}[target["met"]]
@@ -614,6 +830,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=10,
         metavar="N",
         help="run the reference on every N-th cycle (default 10)",
+    )
+    parser.add_argument(
+        "--deadline-ms",
+        type=float,
+        default=DEADLINE_MS,
+        metavar="MS",
+        help=f"the default route's budget per cycle [ms], or inf (default {DEADLINE_MS:g})",
     )
     parser.add_argument("--out", type=Path, help="also write the JSON document here")
     parser.add_argument(
@@ -648,6 +871,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             planners=planners,
             workers=args.workers,
             reference_every=args.reference_every,
+            deadline_ms=args.deadline_ms,
         )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -658,6 +882,14 @@ def run_from_args(args: argparse.Namespace) -> int:
         print(format_markdown(document))
     else:
         print(format_table(document))
+    deadline = document.get("deadline") or {}
+    if args.from_file is None and deadline.get("overruns"):
+        print(
+            f"benchmark: {deadline['overruns']} cycle(s) ended more than "
+            f"{deadline['slack_ms']:g} ms after the {deadline['deadline_ms']:g} ms deadline",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

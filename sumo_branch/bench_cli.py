@@ -55,6 +55,13 @@ def add_commands(commands: Any) -> None:
         metavar="N",
         help="run the (slow) reference route on every N-th cycle (default 10)",
     )
+    bench.add_argument(
+        "--deadline-ms",
+        type=float,
+        default=100.0,
+        metavar="MS",
+        help="the default route's budget per cycle [ms], or inf (default 100)",
+    )
     bench.add_argument("--out", type=Path, help="also write the JSON document to this file")
     bench.add_argument(
         "--from",
@@ -76,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
         return _EXIT_USAGE
     if args.workers < 1 or args.reference_every < 1:
         print("sumo-branch: --workers and --reference-every must be >= 1", file=sys.stderr)
+        return _EXIT_USAGE
+    if not args.deadline_ms > 0.0:
+        print("sumo-branch: --deadline-ms must be > 0 (or inf)", file=sys.stderr)
         return _EXIT_USAGE
     return int(bench.run_from_args(args))
 

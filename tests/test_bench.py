@@ -26,6 +26,7 @@ ROUTE_KEYS = {
     "iterations_total",
     "fallbacks",
     "checked_cycles",
+    "unchecked_after_cut",
     "answer_mismatches",
     "failures",
     "max_du0_mps2",
@@ -130,8 +131,10 @@ def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
     for row in quick["results"]:
         for route in ("default", "reference"):
             stats = row[route]
-            # quick mode checks the default route on cycles 0, 2 and the reference's one cycle
-            assert stats["checked_cycles"] == (3 if route == "default" else stats["cycles"])
+            # quick mode checks the default route on cycles 0, 2 and the reference's one
+            # cycle; from a cycle the deadline cut on the history differs: not checked
+            checked = stats["checked_cycles"] + stats["unchecked_after_cut"]
+            assert checked == (3 if route == "default" else stats["cycles"])
             assert stats["answer_mismatches"] == 0, (row["scenario"], route)
             assert stats["max_du0_mps2"] <= tolerances["u0_mps2"]
             assert stats["max_dcost_rel"] <= tolerances["cost_rel"]
@@ -188,3 +191,33 @@ def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick
     path.write_text(json.dumps(quick, allow_nan=False))
     assert bench.run_from_args(_bench_args("--from", str(path), "--markdown")) == 0
     assert capsys.readouterr().out.strip() == bench.format_markdown(quick).strip()
+
+
+OUTCOMES = {"solved", "pruned", "bounded", "cut", "failed"}
+
+
+def test_quick_runs_with_the_deadline_and_keeps_every_cycle(quick: dict) -> None:
+    """Per-cycle records, the deadline's figures, the calibration; no overrun beyond the
+    slack (what ``bench --quick`` exits 1 on: the budget is checked between solves and
+    Ipopt stops at it, so only a solve in flight can overrun)."""
+    deadline = quick["deadline"]
+    assert deadline["deadline_ms"] == bench.DEADLINE_MS == quick["settings"]["deadline_ms"]
+    assert deadline["overruns"] == 0, deadline
+    calibration = quick["calibration"]
+    assert len(calibration["runs_ms"]) == bench.CALIBRATION_RUNS
+    assert calibration["ms"] == pytest.approx(sorted(calibration["runs_ms"])[2])
+    for row in quick["results"]:
+        cycles = row["default_cycles"]
+        assert len(cycles) == row["default"]["cycles"]
+        assert row["deadline"]["cut_cycles"] == sum(c["deadline_cut"] for c in cycles)
+        for cycle in cycles:
+            assert cycle["answer"] in {"match", "mismatch", "after cut", "-"}
+            assert not cycle["overrun"]
+            assert {c["outcome"] for c in cycle["combinations"]} <= OUTCOMES
+            assert cycle["deadline_cut"] == any(
+                c["outcome"] == "cut" for c in cycle["combinations"]
+            )
+        assert (
+            sum(c["answer"] in ("match", "mismatch") for c in cycles)
+            == (row["default"]["checked_cycles"])
+        )
