@@ -14,6 +14,8 @@ import pytest
 from benchmarks.problems import Case, load_cases
 from sumo_branch.planners import make_planner
 from sumo_branch.planners.mpc import TreeMpcPlanner
+from sumo_branch.planners.mpc.problem import AHEAD
+from sumo_branch.planners.mpc.solver import IPOPT, STOPPED_STATUS, set_wall_deadline
 from tests.plan_checks import check_plan
 
 #: A budget no solve fits in [ms].
@@ -97,3 +99,21 @@ def test_a_budget_that_never_runs_out_is_the_exhaustive_search(
             c["status"] for c in b.info["combinations"]
         ]
         assert "deadline_cut" not in a.info and b.info["deadline_cut"] is False
+
+
+def test_ipopt_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
+    case = cases["merge_keep"]
+    planner = _planner(case)
+    observation = case.observations[0]
+    cycle = planner._cycle(observation, planner._branching_estimate(observation))
+    orders = cycle.combinations[0]
+    problem = planner.problem(orders)
+    x0 = problem.rollout(planner.order_guess(orders, cycle.tree.k_known, AHEAD), cycle.p)
+    set_wall_deadline(0.0)  # long past
+    try:
+        stopped = problem.solve(cycle.p, x0, IPOPT)
+    finally:
+        set_wall_deadline(math.inf)
+    assert stopped.status == STOPPED_STATUS and not stopped.success
+    assert stopped.iterations <= 1
+    assert problem.solve(cycle.p, x0, IPOPT).status != STOPPED_STATUS
