@@ -206,14 +206,17 @@ def check_case(
 
     from .problems import load_case
     from .reference import ReferencePlanner, tight_solution
+    from .warm_reference import WarmIpoptPlanner
 
     case_name, planner_name, check, reference_at, limit = task
     case = load_case(PROBLEM_DIR / f"{case_name}.json")
     scenario = case.load_scenario()
     default = make_planner(planner_name, scenario)
     reference = ReferencePlanner(scenario, CONFIGS[planner_name])
+    warm = WarmIpoptPlanner(scenario, CONFIGS[planner_name])
     checks: dict[int, dict[str, Any]] = {}
     references: dict[int, dict[str, Any]] = {}
+    warm_references: dict[int, dict[str, Any]] = {}
     wanted = set(check) | set(reference_at)
     last = max(wanted) if wanted else -1
     for index, observation in enumerate(case.observations[:limit]):
@@ -224,6 +227,8 @@ def check_case(
             reference.sync_from(default)
             ref_plan = reference.plan(observation)
             ref_record = _record(index, observation.t_s, ref_plan)
+            warm.sync_from(default)
+            warm_references[index] = _record(index, observation.t_s, warm.plan(observation))
         plan = default.plan(observation)
         if index not in wanted:
             continue
@@ -255,6 +260,7 @@ def check_case(
         "planner": planner_name,
         "checks": checks,
         "references": references,
+        "warm_references": {i: r.__dict__ for i, r in warm_references.items()},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
 
@@ -343,36 +349,35 @@ def _matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool, float
     return du0 <= U0_TOL_MPS2 and dcost <= COST_TOL_REL, du0, dcost
 
 
-def _first_cuts(records: Sequence[dict[str, Any]]) -> dict[str, int]:
-    """Per case the first cycle the deadline cut (later cycles have another history)."""
-    first: dict[str, int] = {}
-    for r in records:
-        if r.get("deadline_cut"):
-            first[r["case"]] = min(first.get(r["case"], r["index"]), r["index"])
-    return first
-
-
 def _route_stats(
-    records: Sequence[dict[str, Any]], truths: dict[tuple[str, int], dict[str, Any]]
+    records: Sequence[dict[str, Any]],
+    truths: dict[tuple[str, int], dict[str, Any]],
+    answers: dict[tuple[str, int], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """A route's statistics; sets each record's ``answer`` (``match``, ``mismatch``,
-    ``after cut``: from the first cycle the deadline cut on, the history is not the one
-    the tight solutions were computed on, so such cycles are not checked; ``-``: none)."""
+    """A route's statistics; sets each record's ``answer`` (``match`` / ``mismatch``
+    against the tight solution, ``-``: not checked).
+
+    Args:
+        records: the route's cycles.
+        truths: the tight solutions per (case, cycle).
+        answers: the answers to check per (case, cycle) instead of the records' own (the
+            default route: the exhaustive search's, replayed by the checking workers —
+            with a deadline the timed run's cuts depend on the host's load; what they
+            cost is in the deadline's figures).
+    """
     ms = np.array([r["ms"] for r in records], dtype=float)
     iterations = np.array([r["iterations"] for r in records], dtype=float)
-    checked = mismatches = after_cut = 0
+    checked = mismatches = 0
     max_du0 = max_dcost = 0.0
-    first_cut = _first_cuts(records)
     for r in records:
-        truth = truths.get((r["case"], r["index"]))
+        key = (r["case"], r["index"])
+        truth = truths.get(key)
+        answer = r if answers is None else answers.get(key)
         r["answer"] = "-"
-        if truth is None:
+        if truth is None or answer is None:
             continue
-        if r["index"] >= first_cut.get(r["case"], math.inf):
-            r["answer"] = "after cut"
-            after_cut += 1
-            continue
-        ok, du0, dcost = _matches(r, truth)
+        ok, du0, dcost = _matches(answer, truth)
+        r["answer"] = "match" if ok else "mismatch"
         r["answer"] = "match" if ok else "mismatch"
         checked += 1
         mismatches += not ok
@@ -387,7 +392,6 @@ def _route_stats(
         "iterations_total": int(iterations.sum()),
         "fallbacks": fallbacks,
         "checked_cycles": checked,
-        "unchecked_after_cut": after_cut,
         "answer_mismatches": mismatches,
         "failures": fallbacks + mismatches,
         "max_du0_mps2": _finite(max_du0),
@@ -397,6 +401,16 @@ def _route_stats(
 
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
+
+
+def _ratios(records: Sequence[dict[str, Any]], default_ms: dict[tuple[str, int], float]) -> list:
+    """A route's cycle times over the default route's on the same cycles."""
+    out = []
+    for r in records:
+        base = default_ms.get((r["case"], r["index"]))
+        if base:
+            out.append(r["ms"] / base)
+    return out
 
 
 def _json_ready(record: dict[str, Any]) -> dict[str, Any]:
@@ -459,7 +473,12 @@ def summarise(
     truths: dict[tuple[str, str, int], dict[str, Any]] = {}
     exhaustive: dict[tuple[str, str, int], dict[str, Any]] = {}
     references: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    warm_refs: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for item in checks:
+        for index, record in item.get("warm_references", {}).items():
+            warm_refs.setdefault((item["planner"], item["case"]), []).append(
+                {**record, "case": item["case"], "index": int(index)}
+            )
         for index, check in item["checks"].items():
             truths[(item["planner"], item["case"], int(index))] = check["truth"]
             exhaustive[(item["planner"], item["case"], int(index))] = check["default"]
@@ -477,17 +496,16 @@ def summarise(
             (case, index): truth for (p, case, index), truth in truths.items() if p == planner
         }
         ref_records = [r for run in runs for r in references.get((planner, run.case), [])]
-        ratios = []
+        warm_records = [r for run in runs for r in warm_refs.get((planner, run.case), [])]
         default_ms = {(r["case"], r["index"]): r["ms"] for r in default_records}
-        for r in ref_records:
-            base = default_ms.get((r["case"], r["index"]))
-            if base:
-                ratios.append(r["ms"] / base)
+        ratios = _ratios(ref_records, default_ms)
+        warm_ratios = _ratios(warm_records, default_ms)
         ref_stats = _route_stats(ref_records, planner_truths) if ref_records else None
-        default_stats = _route_stats(default_records, planner_truths)
+        warm_stats = _route_stats(warm_records, planner_truths) if warm_records else None
         planner_exhaustive = {
             (case, index): r for (p, case, index), r in exhaustive.items() if p == planner
         }
+        default_stats = _route_stats(default_records, planner_truths, planner_exhaustive)
         deadline = _deadline_stats(default_records, planner_exhaustive, settings["deadline_ms"])
         rows.append(
             {
@@ -500,7 +518,12 @@ def summarise(
                 "reference": ref_stats,
                 "ratio_median": float(np.median(ratios)) if ratios else None,
                 "ratio_min": float(np.min(ratios)) if ratios else None,
+                "ratio_p99": float(np.percentile(ratios, 99)) if ratios else None,
                 "ratio_pairs": len(ratios),
+                "warm_reference": warm_stats,
+                "warm_ratio_median": float(np.median(warm_ratios)) if warm_ratios else None,
+                "warm_ratio_p99": float(np.percentile(warm_ratios, 99)) if warm_ratios else None,
+                "warm_ratio_pairs": len(warm_ratios),
             }
         )
     document = {
@@ -705,8 +728,9 @@ def format_markdown(document: dict[str, Any]) -> str:
         f"{document['settings']['reference_every']}th cycle.",
         "",
         "| scenario | planner | median | p95 | max | failures / checked | cut / overruns |"
-        " reference median | reference p95 | ratio (median, min) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        " reference median | reference p95 | ratio (median, min) |"
+        " warm-Ipopt median | warm ratio (median, p99) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
     def fmt(x: Any, spec: str) -> str:
@@ -714,15 +738,18 @@ def format_markdown(document: dict[str, Any]) -> str:
 
     for row in document["results"]:
         default, reference = row["default"], row["reference"] or {}
-        # documents saved before the deadline existed have no such figures: "-"
+        # documents saved before the deadline / the warm-Ipopt route have no such figures
         deadline = row.get("deadline") or {}
+        warm = row.get("warm_reference") or {}
         lines.append(
             f"| {row['scenario']} | {row['planner']} | {fmt(default['median_ms'], '.2f')} | "
             f"{fmt(default['p95_ms'], '.1f')} | {fmt(default['max_ms'], '.0f')} | "
             f"{default['failures']} / {default['checked_cycles']} | "
             f"{fmt(deadline.get('cut_cycles'), 'd')} / {fmt(deadline.get('overruns'), 'd')} | "
             f"{fmt(reference.get('median_ms'), '.0f')} | {fmt(reference.get('p95_ms'), '.0f')} | "
-            f"{fmt(row['ratio_median'], '.0f')}x, {fmt(row['ratio_min'], '.0f')}x |"
+            f"{fmt(row['ratio_median'], '.0f')}x, {fmt(row['ratio_min'], '.0f')}x | "
+            f"{fmt(warm.get('median_ms'), '.1f')} | {fmt(row.get('warm_ratio_median'), '.1f')}x, "
+            f"{fmt(row.get('warm_ratio_p99'), '.1f')}x |"
         )
     lines.append("")
     for loop in document["closed_loop"]:
@@ -770,13 +797,20 @@ def format_table(document: dict[str, Any]) -> str:
         return "-" if x is None else format(x, spec)
 
     for row in document["results"]:
-        for route in ("default", "reference"):
-            stats = row[route]
+        for route, label in (
+            ("default", "default"),
+            ("reference", "reference"),
+            ("warm_reference", "warm"),
+        ):
+            stats = row.get(route)
             if stats is None:
                 continue
-            ratio = fmt(row["ratio_median"], ".0f") if route == "reference" else ""
+            ratio = {
+                "reference": fmt(row["ratio_median"], ".0f"),
+                "warm_reference": fmt(row.get("warm_ratio_median"), ".1f"),
+            }.get(route, "")
             lines.append(
-                f"{row['scenario']:<14}{row['planner']:<13}{route:<10}"
+                f"{row['scenario']:<14}{row['planner']:<13}{label:<10}"
                 f"{fmt(stats['median_ms'], '.2f'):>9}{fmt(stats['p95_ms'], '.1f'):>9}"
                 f"{fmt(stats['max_ms'], '.0f'):>9}{fmt(stats['iterations_median'], '.0f'):>7}"
                 f"{stats['failures']:>6}{fmt(stats['max_du0_mps2'], '.1e'):>10}"

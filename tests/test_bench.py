@@ -26,7 +26,6 @@ ROUTE_KEYS = {
     "iterations_total",
     "fallbacks",
     "checked_cycles",
-    "unchecked_after_cut",
     "answer_mismatches",
     "failures",
     "max_du0_mps2",
@@ -94,6 +93,8 @@ def test_quick_json_structure(quick: dict) -> None:
         # quick mode: the default route replays the whole case, the reference one cycle of it
         assert row["default"]["cycles"] == len(cases[row["scenario"]].observations)
         assert row["ratio_pairs"] == row["reference"]["cycles"] == 1
+        assert row["warm_ratio_pairs"] == row["warm_reference"]["cycles"] == 1
+        assert set(row["warm_reference"]) == ROUTE_KEYS
         # the reference is slower (the claim, not a timing target): 173x to 1807x in a quick run
         assert row["ratio_median"] > 1.0
     assert {loop["scenario"] for loop in document["closed_loop"]} == {
@@ -116,7 +117,7 @@ def test_quick_json_structure(quick: dict) -> None:
     # a default and a reference line per result, a line per closed loop and per target
     scenarios = {row["scenario"] for row in document["results"]}
     route_lines = [line for line in lines if line.split(" ", 1)[0] in scenarios]
-    assert len(route_lines) == 2 * len(document["results"])
+    assert len(route_lines) == 3 * len(document["results"])  # default, reference, warm
     assert sum(line.startswith("closed loop ") for line in lines) == len(document["closed_loop"])
     assert sum(line.startswith("target ") for line in lines) == len(document["targets"])
     table = bench.format_markdown(document)
@@ -132,9 +133,8 @@ def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
         for route in ("default", "reference"):
             stats = row[route]
             # quick mode checks the default route on cycles 0, 2 and the reference's one
-            # cycle; from a cycle the deadline cut on the history differs: not checked
-            checked = stats["checked_cycles"] + stats["unchecked_after_cut"]
-            assert checked == (3 if route == "default" else stats["cycles"])
+            # cycle (the exhaustive search's answers: the deadline's cuts depend on the load)
+            assert stats["checked_cycles"] == (3 if route == "default" else stats["cycles"])
             assert stats["answer_mismatches"] == 0, (row["scenario"], route)
             assert stats["max_du0_mps2"] <= tolerances["u0_mps2"]
             assert stats["max_dcost_rel"] <= tolerances["cost_rel"]
@@ -211,7 +211,7 @@ def test_quick_runs_with_the_deadline_and_keeps_every_cycle(quick: dict) -> None
         assert len(cycles) == row["default"]["cycles"]
         assert row["deadline"]["cut_cycles"] == sum(c["deadline_cut"] for c in cycles)
         for cycle in cycles:
-            assert cycle["answer"] in {"match", "mismatch", "after cut", "-"}
+            assert cycle["answer"] in {"match", "mismatch", "-"}
             assert not cycle["overrun"]
             assert {c["outcome"] for c in cycle["combinations"]} <= OUTCOMES
             assert cycle["deadline_cut"] == any(
