@@ -117,3 +117,16 @@ def test_ipopt_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
     assert stopped.status == STOPPED_STATUS and not stopped.success
     assert stopped.iterations <= 1
     assert problem.solve(cycle.p, x0, IPOPT).status != STOPPED_STATUS
+
+
+def test_cli_deadline_option_sets_the_scenario_setting() -> None:
+    from sumo_branch import cli
+
+    parser = cli._parser()
+    args = parser.parse_args(["plan", "merge", "--deadline-ms", "inf"])
+    assert cli._overrides(args)["planner.deadline_ms"] == math.inf
+    args = parser.parse_args(["run", "merge", "--deadline-ms", "40"])
+    assert cli._scenario(args)[0].settings.planner.budget_ms == 40.0
+    assert "planner.deadline_ms" not in cli._overrides(parser.parse_args(["run", "merge"]))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["plan", "merge", "--deadline-ms", "0"])
