@@ -93,6 +93,8 @@ def test_quick_json_structure(quick: dict) -> None:
         # quick mode: the default route replays the whole case, the reference one cycle of it
         assert row["default"]["cycles"] == len(cases[row["scenario"]].observations)
         assert row["ratio_pairs"] == row["reference"]["cycles"] == 1
+        assert row["warm_ratio_pairs"] == row["warm_reference"]["cycles"] == 1
+        assert set(row["warm_reference"]) == ROUTE_KEYS
         # the reference is slower (the claim, not a timing target): 173x to 1807x in a quick run
         assert row["ratio_median"] > 1.0
     assert {loop["scenario"] for loop in document["closed_loop"]} == {
@@ -115,7 +117,7 @@ def test_quick_json_structure(quick: dict) -> None:
     # a default and a reference line per result, a line per closed loop and per target
     scenarios = {row["scenario"] for row in document["results"]}
     route_lines = [line for line in lines if line.split(" ", 1)[0] in scenarios]
-    assert len(route_lines) == 2 * len(document["results"])
+    assert len(route_lines) == 3 * len(document["results"])  # default, reference, warm
     assert sum(line.startswith("closed loop ") for line in lines) == len(document["closed_loop"])
     assert sum(line.startswith("target ") for line in lines) == len(document["targets"])
     table = bench.format_markdown(document)
@@ -130,7 +132,8 @@ def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
     for row in quick["results"]:
         for route in ("default", "reference"):
             stats = row[route]
-            # quick mode checks the default route on cycles 0, 2 and the reference's one cycle
+            # quick mode checks the default route on cycles 0, 2 and the reference's one
+            # cycle (the exhaustive search's answers: the deadline's cuts depend on the load)
             assert stats["checked_cycles"] == (3 if route == "default" else stats["cycles"])
             assert stats["answer_mismatches"] == 0, (row["scenario"], route)
             assert stats["max_du0_mps2"] <= tolerances["u0_mps2"]
@@ -188,3 +191,33 @@ def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick
     path.write_text(json.dumps(quick, allow_nan=False))
     assert bench.run_from_args(_bench_args("--from", str(path), "--markdown")) == 0
     assert capsys.readouterr().out.strip() == bench.format_markdown(quick).strip()
+
+
+OUTCOMES = {"solved", "pruned", "bounded", "cut", "failed"}
+
+
+def test_quick_runs_with_the_deadline_and_keeps_every_cycle(quick: dict) -> None:
+    """Per-cycle records, the deadline's figures, the calibration; no overrun beyond the
+    slack (what ``bench --quick`` exits 1 on: the budget is checked between solves and
+    Ipopt stops at it, so only a solve in flight can overrun)."""
+    deadline = quick["deadline"]
+    assert deadline["deadline_ms"] == bench.DEADLINE_MS == quick["settings"]["deadline_ms"]
+    assert deadline["overruns"] == 0, deadline
+    calibration = quick["calibration"]
+    assert len(calibration["runs_ms"]) == bench.CALIBRATION_RUNS
+    assert calibration["ms"] == pytest.approx(sorted(calibration["runs_ms"])[2])
+    for row in quick["results"]:
+        cycles = row["default_cycles"]
+        assert len(cycles) == row["default"]["cycles"]
+        assert row["deadline"]["cut_cycles"] == sum(c["deadline_cut"] for c in cycles)
+        for cycle in cycles:
+            assert cycle["answer"] in {"match", "mismatch", "-"}
+            assert not cycle["overrun"]
+            assert {c["outcome"] for c in cycle["combinations"]} <= OUTCOMES
+            assert cycle["deadline_cut"] == any(
+                c["outcome"] == "cut" for c in cycle["combinations"]
+            )
+        assert (
+            sum(c["answer"] in ("match", "mismatch") for c in cycles)
+            == (row["default"]["checked_cycles"])
+        )
