@@ -410,3 +410,14 @@ def test_run_json_stdout_holds_only_the_json(capfd: pytest.CaptureFixture) -> No
     captured = capfd.readouterr()
     assert json.loads(captured.out)["planner"] == "noisy"
     assert "banner from a C library" in captured.err
+
+
+def test_idm_baseline_yields_to_the_hv_from_a_standstill() -> None:
+    """The IDM baseline once counted an AV waiting on the ramp as ahead (it is ahead along
+    xi: its ramp is shorter) and drove into the HV (min gap -2.94 m at 4.2 s, seed 0);
+    ahead counts only on the shared lane. Over randomised starts: no collision."""
+    base = load_scenario("merge_standstill", **LOOP)
+    for seed in range(6):
+        summary = run_episode(base.with_random_initial(seed), seed=seed).summary
+        assert not summary["collision"], (seed, summary["min_gap_m"])
+        assert summary["min_gap_m"] is not None and summary["min_gap_m"] > 0.0

@@ -115,7 +115,10 @@ class MergeKind(ConflictKind):
         if not yielding:
             t_ego = idm.time_to(-ego.xi_m, ego.v_mps)
             t_human = idm.time_to(-human.xi_m, human.v_mps)
-            ahead_now = ego.xi_m > human.xi_m
+            # Ahead only counts on the shared lane: an AV still on the ramp is ahead along
+            # xi whenever its ramp is shorter, and an HV that reaches the merge point first
+            # does not yield to it (the simulated HV follows it only once it leads).
+            ahead_now = ego.xi_m >= 0.0 and ego.xi_m > human.xi_m
             yielding = not (ahead_now or t_ego + idm.params.gap_time_s < t_human)
         if yielding:
             human_length = idm.scenario.settings.human.length_m
