@@ -5,7 +5,7 @@ Usage (sumo-gui needs a display; on a machine without one, under Xvfb)::
     xvfb-run -a -s "-screen 0 1400x900x24" python analysis/gui_stills.py --out docs/figures/
 
 Writes ``gui_<scenario>.png`` (sumo-gui at the cycle given below, Branch MPC, seed 0)
-per shipped paper scenario and ``animate_merge.png`` (one frame of ``sumo-branch
+per shipped scenario and ``animate_merge.png`` (one frame of ``sumo-branch
 animate``).
 """
 
@@ -30,6 +30,10 @@ STILLS = {
     "merge": (2.0, (130.0, 70.0)),
     "intersection": (1.0, (90.0, 30.0)),
     "traffic_light": (1.0, (130.0, 70.0)),
+    "merge_standstill": (0.0, (90.0, 90.0)),
+    "merge_traffic": (2.0, (130.0, 70.0)),
+    "grid_crossing": (1.0, (180.0, 40.0)),
+    "osm_crossing": (1.0, (130.0, 40.0)),
 }
 
 
@@ -53,11 +57,15 @@ def gui_still(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/figures"), help="figure folder")
+    parser.add_argument("names", nargs="*", help="scenarios (default: every one above)")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    for name, (at_s, reach_m) in STILLS.items():
+    for name in args.names or list(STILLS):
+        at_s, reach_m = STILLS[name]
         path = gui_still(name, at_s, reach_m, args.out / f"gui_{name}.png", (1100, 700))
         print(f"wrote {path}")
+    if args.names:
+        return
     with tempfile.TemporaryDirectory() as scratch:
         scenario = load_scenario("merge", **{"planner.name": "branch"})
         run_episode(scenario, out_dir=Path(scratch), stop_at_s=3.0)
