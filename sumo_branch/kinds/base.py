@@ -9,6 +9,7 @@ of it compares kind names.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -96,7 +97,7 @@ class PairGeometry:
         )
 
 
-class ConflictKind:
+class ConflictKind(ABC):
     """One kind of conflict. Subclasses set the class attributes and the rule.
 
     Attributes:
@@ -115,6 +116,7 @@ class ConflictKind:
     branches_at_ego: ClassVar[bool] = False
 
     # -- the network ----------------------------------------------------------------
+    @abstractmethod
     def route_conflict(
         self, network_file: Path, settings: ScenarioFile, ego: bool, length_m: float
     ) -> RouteConflict:
@@ -148,6 +150,7 @@ class ConflictKind:
         """The tree's branches in order."""
         return tuple(p.name for p in scenario.human_policies)
 
+    @abstractmethod
     def rule(self, geometry: PairGeometry, order: str, branch: str | None) -> YieldRule | None:
         """The safety rule of one branch under one order (``None``: unconstrained)."""
         raise NotImplementedError
@@ -158,6 +161,7 @@ class ConflictKind:
         return pair_gap_m(rules, xi_a, xi_h)
 
     # -- probabilities ----------------------------------------------------------------
+    @abstractmethod
     def prior_probabilities(
         self, decision: Any, branches: tuple[str, ...], fixed: bool
     ) -> np.ndarray | None:
@@ -233,6 +237,7 @@ class ConflictKind:
         return None
 
     # -- the IDM baseline's yield rule -------------------------------------------------
+    @abstractmethod
     def idm_acceleration(
         self, idm: Any, observation: Observation, yielding: bool
     ) -> tuple[float, bool]:
