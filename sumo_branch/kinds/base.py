@@ -132,7 +132,6 @@ class ConflictKind(ABC):
         Raises:
             ValueError: the routes do not meet the way this kind needs (the reason).
         """
-        raise NotImplementedError
 
     def check(
         self, path: Path, settings: ScenarioFile, ego_conflict: RouteConflict
@@ -153,7 +152,6 @@ class ConflictKind(ABC):
     @abstractmethod
     def rule(self, geometry: PairGeometry, order: str, branch: str | None) -> YieldRule | None:
         """The safety rule of one branch under one order (``None``: unconstrained)."""
-        raise NotImplementedError
 
     def gap_m(self, geometry: PairGeometry, xi_a: float, xi_h: float) -> float | None:
         """The closed-loop gap of the pair [m] (< 0: a collision), from the rules."""
@@ -172,7 +170,6 @@ class ConflictKind(ABC):
             branches: the tree's branches.
             fixed: the ``--fixed-probabilities`` switch.
         """
-        raise NotImplementedError
 
     def decision_model(self, decision: Any) -> DecisionParams | None:
         """The crossing-probability model the planner differentiates (``None``: none)."""
@@ -180,7 +177,7 @@ class ConflictKind(ABC):
 
     def model_probabilities(self, branches: tuple[str, ...], p_cross: Any) -> list[Any]:
         """The branches' probabilities from the decision model's ``P_cross``."""
-        raise NotImplementedError(f"a '{self.name}' conflict has no decision model")
+        raise TypeError(f"a '{self.name}' conflict has no decision model")
 
     def nominal_branch(self, branches: tuple[str, ...], probability: np.ndarray) -> int:
         """The branch Contingency MPC optimises for: the most probable one."""
@@ -199,7 +196,7 @@ class ConflictKind(ABC):
     def xi_branch_ego(self, scenario: Scenario) -> float:
         """Where the AV's tree branches, ``s_br - s_conflict`` on its route [m]
         (kinds with ``branches_at_ego``)."""
-        raise NotImplementedError(f"a '{self.name}' conflict branches at the HV")
+        raise TypeError(f"a '{self.name}' conflict branches at the HV")
 
     def realised_branch(self, observation: Observation, name: str | None) -> str | None:
         """The branch the planner takes as known, given the observed (or oracle) one."""
@@ -230,7 +227,7 @@ class ConflictKind(ABC):
         self, scenario: Scenario, xi_h: float, v_h: float, xi_a: float, v_a: float
     ) -> float:
         """The decision model on the actual states [m, m/s] (kinds with a model)."""
-        raise NotImplementedError(f"a '{self.name}' conflict has no decision model")
+        raise TypeError(f"a '{self.name}' conflict has no decision model")
 
     def light_agent(self, scenario: Scenario, u_decision: float) -> TrafficLightAgent | None:
         """The uncertain light the world drives (``None``: no light)."""
@@ -242,4 +239,3 @@ class ConflictKind(ABC):
         self, idm: Any, observation: Observation, yielding: bool
     ) -> tuple[float, bool]:
         """The IDM planner's acceleration [m/s^2] and whether it yields now."""
-        raise NotImplementedError
