@@ -307,7 +307,9 @@ class Scenario:
         data = self.settings.model_dump()
         for dotted, value in changes.items():
             _set_dotted(data, dotted.split("."), value)
-        return _build(self.file, data)
+        # Changing only keys the [initial] box draws leaves its corner check as it was
+        # (each corner overwrites exactly those keys): no need to run it again.
+        return _build(self.file, data, check_initial=not set(changes) <= set(self.settings.initial))
 
     def random_initial(self, seed: int) -> dict[str, float]:
         """The random initial state of episode ``seed``, drawn from ``[initial]``.
@@ -492,13 +494,13 @@ def _validation_error(path: Path, err: ValidationError) -> ScenarioError:
     return ScenarioError(path, field, reason)
 
 
-def _build(path: Path, data: dict[str, Any]) -> Scenario:
+def _build(path: Path, data: dict[str, Any], check_initial: bool = True) -> Scenario:
     try:
         settings = ScenarioFile.model_validate(data)
     except ValidationError as err:
         raise _validation_error(path, err) from None
     scenario = _with_network(path, settings)
-    if settings.initial:
+    if settings.initial and check_initial:
         _check_initial(path, settings)
     return scenario
 
