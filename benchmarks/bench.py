@@ -59,15 +59,26 @@ U0_TOL_MPS2 = 1e-3
 COST_TOL_REL = 1e-4
 #: Planners benchmarked by default (all the tree MPCs).
 PLANNERS = ("branch", "robust", "prescient", "contingency")
-#: The targets of the issue (evaluated on the Branch MPC rows).
+#: The targets (issue 12; evaluated on the Branch MPC rows of a full run).
 TARGETS = {
-    "merge_median_ms": 10.0,
-    "merge_p95_ms": 40.0,
-    "intersection_median_ms": 5.0,
-    "traffic_light_median_ms": 5.0,
-    "ratio_min": 50.0,
+    "merge_median_ms": 2.0,
+    "merge_p99_ms": 40.0,
+    "intersection_median_ms": 2.0,
+    "traffic_light_median_ms": 2.0,
+    # the cost the deadline lost, summed over every recorded cycle, over the exhaustive
+    # search's total
+    "cost_lost_rel": 0.005,
+    # cycles whose (exhaustive) answer matches the tight solution
+    "answers_match_fraction": 0.995,
     "real_time_factor_min": 20.0,
+    # against the warm-started Ipopt reference (merge): at the median, and the ratio of
+    # the two routes' p99 cycle times
+    "warm_ratio_median": 20.0,
+    "warm_ratio_p99_time": 5.0,
 }
+#: Constant accelerations the tight check also starts from, for every combination: a
+#: multi-start that owes nothing to the planner (its solutions or its guesses) [m/s^2].
+INDEPENDENT_STARTS_MPS2 = (0.0, 1.0)
 QUICK_CASES = ("merge_keep", "intersection_cross", "traffic_light_red")
 #: The default route's time budget per cycle [ms] (the planner's default,
 #: ``planner.deadline_ms``: half the 0.2 s period); ``--deadline-ms inf`` is exhaustive.
@@ -246,11 +257,14 @@ def check_case(
                 orders: [default.order_guess(orders, cycle.tree.k_known, AHEAD)]
                 for orders in cycle.combinations
             }
-            answer = tight_solution(default.spec, cycle, starts, guesses)
+            shape = (default.spec.n_steps, default.spec.n_branches)
+            independent = [np.full(shape, a) for a in INDEPENDENT_STARTS_MPS2]
+            answer = tight_solution(default.spec, cycle, starts, guesses, independent)
         truth = {
             "orders": None if answer is None or answer.orders is None else list(answer.orders),
             "u0": None if answer is None else answer.u0,
             "cost": None if answer is None else answer.cost,
+            "start": None if answer is None else answer.start,
         }
         checks[index] = {"truth": truth, "default": _record(index, observation.t_s, plan).__dict__}
         if ref_record is not None:
@@ -369,6 +383,7 @@ def _route_stats(
     iterations = np.array([r["iterations"] for r in records], dtype=float)
     checked = mismatches = 0
     max_du0 = max_dcost = 0.0
+    mismatched: list[list[Any]] = []
     for r in records:
         key = (r["case"], r["index"])
         truth = truths.get(key)
@@ -378,15 +393,17 @@ def _route_stats(
             continue
         ok, du0, dcost = _matches(answer, truth)
         r["answer"] = "match" if ok else "mismatch"
-        r["answer"] = "match" if ok else "mismatch"
         checked += 1
         mismatches += not ok
+        if not ok:
+            mismatched.append([r["case"], r["index"], round(du0, 6), round(dcost, 6)])
         max_du0, max_dcost = max(max_du0, du0), max(max_dcost, dcost)
     fallbacks = int(sum(r["fallback"] for r in records))
     return {
         "cycles": len(records),
         "median_ms": float(np.median(ms)) if ms.size else None,
         "p95_ms": float(np.percentile(ms, 95)) if ms.size else None,
+        "p99_ms": float(np.percentile(ms, 99)) if ms.size else None,
         "max_ms": float(ms.max()) if ms.size else None,
         "iterations_median": float(np.median(iterations)) if ms.size else None,
         "iterations_total": int(iterations.sum()),
@@ -394,6 +411,8 @@ def _route_stats(
         "checked_cycles": checked,
         "answer_mismatches": mismatches,
         "failures": fallbacks + mismatches,
+        # [case, cycle, |du0| [m/s^2], relative cost difference] of each mismatch
+        "mismatched": mismatched,
         "max_du0_mps2": _finite(max_du0),
         "max_dcost_rel": _finite(max_dcost),
     }
@@ -437,9 +456,12 @@ def _deadline_stats(
     over = [r["ms"] - deadline_ms for r in records] if deadline_ms is not None else []
     lost, lost_rel, fell_back = 0.0, 0.0, 0
     compared = 0
+    total = 0.0  # the exhaustive search's cost summed over every compared cycle
     for r in records:
         r["overrun"] = r["ms"] > limit
         inf_record = exhaustive.get((r["case"], r["index"]))
+        if inf_record is not None and math.isfinite(inf_record["cost"]):
+            total += abs(inf_record["cost"])
         if inf_record is None or not r.get("deadline_cut"):
             continue
         compared += 1
@@ -457,6 +479,8 @@ def _deadline_stats(
         "max_over_deadline_ms": float(max(over)) if over else None,
         "cut_cycles_compared": compared,
         "cost_lost": lost,
+        "cost_exhaustive_total": total,
+        "cost_lost_rel": lost / total if total > 0 else None,
         "cost_lost_max_rel": lost_rel,
         "cut_fallbacks": fell_back,
     }
@@ -500,6 +524,17 @@ def summarise(
         default_ms = {(r["case"], r["index"]): r["ms"] for r in default_records}
         ratios = _ratios(ref_records, default_ms)
         warm_ratios = _ratios(warm_records, default_ms)
+        # the tails compared on the same cycles: warm-Ipopt's p99 over the default's p99
+        paired = [
+            default_ms[(r["case"], r["index"])]
+            for r in warm_records
+            if (r["case"], r["index"]) in default_ms
+        ]
+        warm_p99_time_ratio = (
+            float(np.percentile([r["ms"] for r in warm_records], 99) / np.percentile(paired, 99))
+            if paired and len(paired) == len(warm_records)
+            else None
+        )
         ref_stats = _route_stats(ref_records, planner_truths) if ref_records else None
         warm_stats = _route_stats(warm_records, planner_truths) if warm_records else None
         planner_exhaustive = {
@@ -524,6 +559,7 @@ def summarise(
                 "warm_ratio_median": float(np.median(warm_ratios)) if warm_ratios else None,
                 "warm_ratio_p99": float(np.percentile(warm_ratios, 99)) if warm_ratios else None,
                 "warm_ratio_pairs": len(warm_ratios),
+                "warm_p99_time_ratio": warm_p99_time_ratio,
             }
         )
     document = {
@@ -560,6 +596,7 @@ def summarise(
 
 
 def _targets(rows: list[dict[str, Any]], loops: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each target of :data:`TARGETS` with its value and whether it is met."""
     branch = {row["scenario"]: row for row in rows if row["planner"] == "branch"}
     out: dict[str, Any] = {}
 
@@ -567,17 +604,45 @@ def _targets(rows: list[dict[str, Any]], loops: list[dict[str, Any]]) -> dict[st
         out[name] = {"value": value, "met": bool(ok) if value is not None else None}
 
     if "merge" in branch:
-        d = branch["merge"]["default"]
-        check("merge_median_ms<=10", d["median_ms"], d["median_ms"] <= TARGETS["merge_median_ms"])
-        check("merge_p95_ms<=40", d["p95_ms"], d["p95_ms"] <= TARGETS["merge_p95_ms"])
+        merge = branch["merge"]
+        d = merge["default"]
+        check("merge_median_ms<=2", d["median_ms"], d["median_ms"] <= TARGETS["merge_median_ms"])
+        check("merge_p99_ms<=40", d["p99_ms"], d["p99_ms"] <= TARGETS["merge_p99_ms"])
+        ratio = merge.get("warm_ratio_median")
+        check(
+            "merge_warm_ratio_median>=20",
+            ratio,
+            ratio is not None and ratio >= TARGETS["warm_ratio_median"],
+        )
+        tail = merge.get("warm_p99_time_ratio")
+        check(
+            "merge_warm_p99_time_ratio>=5",
+            tail,
+            tail is not None and tail >= TARGETS["warm_ratio_p99_time"],
+        )
     for scenario in ("intersection", "traffic_light"):
         if scenario in branch:
             median = branch[scenario]["default"]["median_ms"]
             limit = TARGETS[f"{scenario}_median_ms"]
-            check(f"{scenario}_median_ms<=5", median, median <= limit)
-    for scenario, row in branch.items():
-        ratio = row["ratio_median"]
-        check(f"{scenario}_ratio>=50", ratio, ratio is not None and ratio >= TARGETS["ratio_min"])
+            check(f"{scenario}_median_ms<=2", median, median <= limit)
+    overruns = sum(row["deadline"]["overruns"] for row in rows)
+    check("overruns==0", overruns, overruns == 0)
+    lost = sum(row["deadline"]["cost_lost"] for row in rows)
+    total = sum(row["deadline"]["cost_exhaustive_total"] for row in rows)
+    lost_rel = lost / total if total > 0 else None
+    check(
+        "cost_lost_rel<=0.005",
+        lost_rel,
+        lost_rel is not None and lost_rel <= TARGETS["cost_lost_rel"],
+    )
+    checked = sum(row["default"]["checked_cycles"] for row in rows)
+    matched = checked - sum(row["default"]["answer_mismatches"] for row in rows)
+    fraction = matched / checked if checked else None
+    check(
+        "answers_match_fraction>=0.995",
+        fraction,
+        fraction is not None and fraction >= TARGETS["answers_match_fraction"],
+    )
     for loop in loops:
         rtf = loop["real_time_factor"]
         check(
@@ -727,10 +792,10 @@ def format_markdown(document: dict[str, Any]) -> str:
         f"CasADi {machine['casadi']}{measured}; {document['mode']} run, reference every "
         f"{document['settings']['reference_every']}th cycle.",
         "",
-        "| scenario | planner | median | p95 | max | failures / checked | cut / overruns |"
+        "| scenario | planner | median | p95 | p99 | max | failures / checked | cut / overruns |"
         " reference median | reference p95 | ratio (median, min) |"
         " warm-Ipopt median | warm ratio (median, p99) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
     def fmt(x: Any, spec: str) -> str:
@@ -743,7 +808,8 @@ def format_markdown(document: dict[str, Any]) -> str:
         warm = row.get("warm_reference") or {}
         lines.append(
             f"| {row['scenario']} | {row['planner']} | {fmt(default['median_ms'], '.2f')} | "
-            f"{fmt(default['p95_ms'], '.1f')} | {fmt(default['max_ms'], '.0f')} | "
+            f"{fmt(default['p95_ms'], '.1f')} | {fmt(default.get('p99_ms'), '.1f')} | "
+            f"{fmt(default['max_ms'], '.0f')} | "
             f"{default['failures']} / {default['checked_cycles']} | "
             f"{fmt(deadline.get('cut_cycles'), 'd')} / {fmt(deadline.get('overruns'), 'd')} | "
             f"{fmt(reference.get('median_ms'), '.0f')} | {fmt(reference.get('p95_ms'), '.0f')} | "
@@ -762,11 +828,11 @@ def format_markdown(document: dict[str, Any]) -> str:
         f"- peak memory (`ru_maxrss`): closed-loop worker {memory['worker']:.0f} MB, "
         f"benchmark process {memory['benchmark']:.0f} MB"
     )
-    lines.extend(_deadline_lines(document, "- "))
+    lines.extend(_deadline_lines(document, "- ", targets=True))
     return "\n".join(lines)
 
 
-def _deadline_lines(document: dict[str, Any], prefix: str) -> list[str]:
+def _deadline_lines(document: dict[str, Any], prefix: str, targets: bool = False) -> list[str]:
     """The deadline and calibration lines (none for documents saved before them)."""
     lines = []
     deadline = document.get("deadline")
@@ -777,6 +843,26 @@ def _deadline_lines(document: dict[str, Any], prefix: str) -> list[str]:
             f"{deadline['slack_ms']:g} ms): {deadline['cut_cycles']} cycles cut, "
             f"{deadline['overruns']} overruns"
         )
+        lost = [row["deadline"].get("cost_lost_rel") for row in document["results"]]
+        if any(x is not None for x in lost):
+            total_lost = sum(row["deadline"]["cost_lost"] for row in document["results"])
+            total = sum(row["deadline"]["cost_exhaustive_total"] for row in document["results"])
+            lines.append(
+                f"{prefix}cost lost to the deadline against `inf`: {total_lost:.4g} of "
+                f"{total:.6g} summed over every cycle ({100 * total_lost / total:.3f} %)"
+            )
+    mismatched = [
+        f"{row['planner']} {case} cycle {index}"
+        for row in document["results"]
+        for case, index, *_ in row["default"].get("mismatched", [])
+    ]
+    if mismatched:
+        lines.append(f"{prefix}answers off the tight solution: {', '.join(mismatched)}")
+    for name, target in (document.get("targets") or {}).items() if targets else ():
+        value = target["value"]
+        shown = "-" if value is None else f"{value:.4g}"
+        state = {True: "met", False: "NOT met", None: "not measured"}[target["met"]]
+        lines.append(f"{prefix}target {name}: {shown} ({state})")
     calibration = document.get("calibration")
     if calibration is not None:
         lines.append(

@@ -425,12 +425,16 @@ class TightAnswer:
         cost: its objective.
         u0: its first input [m/s^2].
         solves: Ipopt solves made.
+        start: where the best solve started: ``route`` (a route's solution), ``guess``
+            (the planner's order-aware guess) or ``independent`` (a start that owes
+            nothing to the planner).
     """
 
     orders: Orders | None
     cost: float
     u0: float
     solves: int
+    start: str = "-"
 
 
 #: Ipopt settings of the tight solution (on the project's NLP of the cycle).
@@ -465,6 +469,7 @@ def tight_solution(
     cycle: Cycle,
     starts: Mapping[Orders, Sequence[np.ndarray]],
     order_guesses: Mapping[Orders, Sequence[np.ndarray]],
+    independent: Sequence[np.ndarray] = (),
 ) -> TightAnswer:
     """The cycle solved with Ipopt to 1e-10 from every given start, the best kept.
 
@@ -481,16 +486,21 @@ def tight_solution(
         starts: per combination, applied-input matrices ``(N, J)`` to start from (the
             routes' solutions).
         order_guesses: per combination, further guesses (the order-aware ones).
+        independent: applied-input matrices ``(N, J)`` tried for every combination,
+            owing nothing to the planner (multi-start: constant inputs).
     """
     from sumo_branch.planners.mpc.solver import solve as run_solver
 
-    best: tuple[Orders, float, float] | None = None
+    best: tuple[Orders, float, float, str] | None = None
     solves = 0
     for orders in cycle.combinations:
         problem = tree_problem(spec, orders, TIGHT_SETTINGS)
-        runs = [(u, True) for u in starts.get(orders, ())]
-        runs += [(u, False) for u in (*starts.get(orders, ()), *order_guesses.get(orders, ()))]
-        for u, polish in runs:
+        routes = starts.get(orders, ())
+        runs = [(u, True, "route") for u in routes]
+        runs += [(u, False, "route") for u in routes]
+        runs += [(u, False, "guess") for u in order_guesses.get(orders, ())]
+        runs += [(u, False, "independent") for u in independent]
+        for u, polish, source in runs:
             x0 = problem.rollout(u, cycle.p)
             if polish:
                 result = run_solver(_polisher(spec, orders), IPOPT, x0, cycle.p, problem.bounds)
@@ -504,7 +514,7 @@ def tight_solution(
                 continue
             u0 = float(problem.predict(result.x, cycle.p).u[0, cycle.tree.anchor])
             if best is None or result.f < best[1]:
-                best = (orders, float(result.f), u0)
+                best = (orders, float(result.f), u0, source)
     if best is None:
         return TightAnswer(None, float("nan"), float("nan"), solves)
-    return TightAnswer(best[0], best[1], best[2], solves)
+    return TightAnswer(best[0], best[1], best[2], solves, best[3])

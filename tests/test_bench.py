@@ -21,6 +21,7 @@ ROUTE_KEYS = {
     "cycles",
     "median_ms",
     "p95_ms",
+    "p99_ms",
     "max_ms",
     "iterations_median",
     "iterations_total",
@@ -30,6 +31,7 @@ ROUTE_KEYS = {
     "failures",
     "max_du0_mps2",
     "max_dcost_rel",
+    "mismatched",
 }
 
 
@@ -112,7 +114,14 @@ def test_quick_json_structure(quick: dict) -> None:
     # the closed loops ran in one worker, one after the other: its peak is theirs (435 MB)
     peaks = [loop["peak_rss_mb"] for loop in document["closed_loop"]]
     assert document["peak_memory_mb"]["worker"] == max(peaks) > 0.0
-    assert "merge_p95_ms<=40" in document["targets"]
+    # every target of the issue is evaluated (the merge and the closed-loop ones per scenario)
+    assert {"merge_p99_ms<=40", "merge_warm_ratio_median>=20", "overruns==0"} <= set(
+        document["targets"]
+    )
+    for row in document["results"]:
+        default = row["default"]
+        assert default["median_ms"] <= default["p95_ms"] <= default["p99_ms"] <= default["max_ms"]
+        assert len(default["mismatched"]) == default["answer_mismatches"]
     lines = bench.format_table(document).splitlines()
     # a default and a reference line per result, a line per closed loop and per target
     scenarios = {row["scenario"] for row in document["results"]}
@@ -221,3 +230,30 @@ def test_quick_runs_with_the_deadline_and_keeps_every_cycle(quick: dict) -> None
             sum(c["answer"] in ("match", "mismatch") for c in cycles)
             == (row["default"]["checked_cycles"])
         )
+
+
+def test_deadline_figures_by_hand() -> None:
+    """The cost lost to the deadline: cut cycles only, against the exhaustive search's
+    cost of the same cycle, over the exhaustive total of every cycle; overruns past the
+    slack."""
+    slack = bench.DEADLINE_SLACK_MS
+    records = [
+        {"case": "a", "index": 0, "ms": 20.0, "cost": 10.0, "deadline_cut": False},
+        {"case": "a", "index": 1, "ms": 100.0 + slack + 1.0, "cost": 12.0, "deadline_cut": True},
+        {"case": "a", "index": 2, "ms": 99.0, "cost": float("inf"), "deadline_cut": True},
+        {"case": "a", "index": 3, "ms": 5.0, "cost": 7.0, "deadline_cut": False},
+    ]
+    exhaustive = {
+        ("a", 0): {"cost": 9.0},  # not cut: a different cost is not the deadline's
+        ("a", 1): {"cost": 11.0},
+        ("a", 2): {"cost": 4.0},  # cut into a fallback
+        ("a", 3): {"cost": 6.0},
+    }
+    stats = bench._deadline_stats(records, exhaustive, 100.0)
+    assert stats["overruns"] == 1 and [r["overrun"] for r in records] == [0, 1, 0, 0]
+    assert stats["cut_cycles"] == stats["cut_cycles_compared"] == 2
+    assert stats["cut_fallbacks"] == 1
+    assert stats["cost_lost"] == pytest.approx(12.0 - 11.0)
+    assert stats["cost_exhaustive_total"] == pytest.approx(9.0 + 11.0 + 4.0 + 6.0)
+    assert stats["cost_lost_rel"] == pytest.approx(1.0 / 30.0)
+    assert stats["cost_lost_max_rel"] == pytest.approx(1.0 / 11.0)

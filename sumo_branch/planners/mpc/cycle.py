@@ -50,6 +50,8 @@ class SolverRoute(Enum):
     """The SQP attempts only."""
     SQP_QUICK = "sqp_quick"
     """Short SQP tries only (on the whole tree)."""
+    SQP_LONG = "sqp_long"
+    """The long SQP from the last guess only (after a pass of short tries)."""
     IPOPT = "ipopt"
     """Ipopt from the first guess only."""
 

@@ -43,14 +43,24 @@ class Budget:
         """Time since the start of the cycle [ms]."""
         return (time.perf_counter() - self.start_s) * 1e3
 
-    def fits(self, expected_ms: float = 0.0) -> bool:
-        """A step expected to take ``expected_ms`` [ms] ends within the budget.
+    def fits(self, expected_ms: float = 0.0, limit_ms: float | None = None) -> bool:
+        """A step expected to take ``expected_ms`` [ms] ends within the budget (or within
+        ``limit_ms`` [ms] of the cycle's start, when given and sooner).
 
         Always true with an infinite budget (no clock read).
         """
         if not self.finite:
             return True
-        return self.elapsed_ms() + expected_ms < self.budget_ms
+        limit = self.budget_ms if limit_ms is None else min(limit_ms, self.budget_ms)
+        return self.elapsed_ms() + expected_ms < limit
+
+    def wall_time_s(self, limit_ms: float | None = None) -> float:
+        """``time.perf_counter()`` at the budget's end (or at ``limit_ms`` [ms] after the
+        start, when given and sooner) [s]; ``inf`` without a budget."""
+        if not self.finite:
+            return math.inf
+        limit = self.budget_ms if limit_ms is None else min(limit_ms, self.budget_ms)
+        return self.start_s + limit * 1e-3
 
     def cut(self, orders: Orders) -> None:
         """Record a combination the deadline leaves unsolved."""

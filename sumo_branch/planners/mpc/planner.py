@@ -328,6 +328,11 @@ class TreeMpcPlanner:
         every = self.solver_settings.rescue_every_combination
         unsolved: list[Orders] = []
         budget = self._budget
+        # Without last cycle's best (a first cycle) and with a finite budget, every
+        # contender gets its short SQP tries before any gets the long one: cheap work
+        # first, so the deadline cuts the expensive tries, not the untried combinations.
+        staged = budget.finite and self._best_orders is None
+        share = self.solver_settings.rescue_share
         for orders in queue:
             if not budget.fits():  # before the bound: it costs time too
                 entries[orders] = CombinationRecord(orders, f"{CUT}: deadline")
@@ -339,7 +344,7 @@ class TreeMpcPlanner:
                 continue
             if orders == self._best_orders:
                 route = SolverRoute.SQP_THEN_IPOPT
-            elif self._best_orders is None:  # no incumbent from last cycle: long SQP too
+            elif self._best_orders is None and not staged:  # no incumbent: long SQP too
                 route = SolverRoute.SQP
             else:
                 route = SolverRoute.SQP_QUICK
@@ -348,6 +353,25 @@ class TreeMpcPlanner:
                 budget.cut(orders)
             elif not solved:
                 unsolved.append(orders)
+        # The long SQP of a staged first cycle, and the Ipopt rescues below, are the
+        # expensive tries: with a plan in hand they are improvements and get a share of
+        # the budget only (``SolverSettings.rescue_share``).
+        if staged and self.solver_settings.method == SQP and not cycle.tree.from_model:
+            for orders in list(unsolved):
+                if best is not None and bound.exceeds(orders, best.result.f):
+                    continue
+                first = entries[orders]
+                limit = None if best is None else share * budget.budget_ms
+                if not budget.fits(self._expected_ms(SQP, cycle.tree.realised is None), limit):
+                    entries[orders] = replace(first, status=f"{CUT}: {first.status}")
+                    budget.cut(orders)
+                    continue
+                best, solved = self._try(
+                    orders, observation, cycle, best, entries, SolverRoute.SQP_LONG
+                )
+                entries[orders] = first.then(entries[orders])
+                if solved:
+                    unsolved.remove(orders)
         # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
         # in the same order, each only while its bound is below the cycle's best cost
         # (which the SQP pass has made as low as it can): always when SQP solved nothing,
@@ -358,22 +382,34 @@ class TreeMpcPlanner:
         tried = self.solver_settings.method == IPOPT or cycle.tree.from_model
         if (best is None or every) and not tried:
             for orders in unsolved:
-                if orders == self._best_orders:
-                    continue  # it had its Ipopt attempt
+                if orders == self._best_orders or entries[orders].status.startswith(CUT):
+                    continue  # it had its Ipopt attempt, or the deadline left it
                 if best is not None and bound.exceeds(orders, best.result.f):
                     continue
-                if not budget.fits(self._expected_ms(IPOPT, cycle.tree.realised is None)):
+                # with a plan in hand a rescue is an improvement: it gets a share of the
+                # budget only (SolverSettings.rescue_share)
+                limit = None if best is None else share * budget.budget_ms
+                expected = self._expected_ms(IPOPT, cycle.tree.realised is None)
+                if not budget.fits(expected, limit):
                     first = entries[orders]
                     entries[orders] = replace(first, status=f"{CUT}: {first.status}")
                     budget.cut(orders)
                     continue
                 first = entries[orders]
-                best, _ = self._try(orders, observation, cycle, best, entries, SolverRoute.IPOPT)
+                set_wall_deadline(budget.wall_time_s(limit))
+                try:
+                    best, _ = self._try(
+                        orders, observation, cycle, best, entries, SolverRoute.IPOPT
+                    )
+                finally:
+                    set_wall_deadline(budget.wall_time_s())
                 entries[orders] = first.then(entries[orders])
                 if entries[orders].status.startswith(CUT):  # Ipopt stopped at the deadline
                     budget.cut(orders)
+        # SQP failed on these (each was tried in the SQP pass); a rescue the deadline cut
+        # afterwards does not make that failure less real
         for orders in unsolved:
-            if entries[orders].cost is None and not entries[orders].status.startswith(CUT):
+            if entries[orders].cost is None:
                 self._warm.pop(orders, None)
                 self._failed.add(orders)
                 self._costs.pop(orders, None)
@@ -594,6 +630,8 @@ class TreeMpcPlanner:
             return [(IPOPT, w) for w in guesses[:2]]
         if route is SolverRoute.IPOPT:
             return [(IPOPT, guesses[0])]
+        if route is SolverRoute.SQP_LONG:
+            return [(SQP, guesses[-1])]
         if whole_tree and orders in self._failed:  # a short try: it rarely solves now
             attempts = [(SQP_QUICK, guesses[0])]
         elif route is SolverRoute.SQP_QUICK and whole_tree:

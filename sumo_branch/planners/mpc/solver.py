@@ -87,6 +87,12 @@ class SolverSettings:
             1.13 became 25.9; measured cost of the rescue in the README). Without any
             solved combination the contenders always get the rescue.
         warm_start_duals: SQP from last cycle's solution starts from its multipliers too.
+        rescue_share: with a finite deadline and a plan already in hand, the Ipopt
+            rescues end by this fraction of the deadline (Ipopt is stopped there): a
+            rescue is an improvement, not a need, and on the recorded merge problems the
+            rescues that run past it fail (``Maximum_Iterations_Exceeded``) in the
+            exhaustive search too. Without a plan in hand they may use the whole budget.
+            No effect with ``deadline_ms = inf``.
     """
 
     method: str = SQP
@@ -104,10 +110,13 @@ class SolverSettings:
     hpipm_iter_max: int = 60
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
+    rescue_share: float = 0.3
 
     def __post_init__(self) -> None:
         if self.method not in (SQP, IPOPT):
             raise ValueError(f"solver method '{self.method}' is not '{SQP}' or '{IPOPT}'")
+        if not 0.0 < self.rescue_share <= 1.0:
+            raise ValueError(f"rescue_share {self.rescue_share} is not in (0, 1]")
 
     def ipopt_options(self) -> dict[str, Any]:
         """``nlpsol`` options of the Ipopt route."""
