@@ -283,16 +283,26 @@ def check_case(
 LOOP_REPEATS = 3
 
 
-def closed_loop(scenario_name: str, repeats: int = LOOP_REPEATS) -> dict[str, Any]:
+def closed_loop(
+    scenario_name: str, deadline_ms: float | None = None, repeats: int = LOOP_REPEATS
+) -> dict[str, Any]:
     """Worker: one closed-loop episode with Branch MPC (planner built first, not timed),
     run ``repeats`` times (the same episode: same seed, a fresh planner each time); the
-    median wall time gives the real-time factor."""
+    median wall time gives the real-time factor.
+
+    Args:
+        scenario_name: the shipped scenario.
+        repeats: episodes timed.
+        deadline_ms: the planner's budget per cycle [ms] (``None``: the scenario's own,
+            ``inf`` in the shipped ones).
+    """
     _single_threaded()
     from sumo_branch.cosim import run_episode
     from sumo_branch.planners import make_planner
     from sumo_branch.scenario import load_scenario
 
-    scenario = load_scenario(scenario_name)
+    overrides = {} if deadline_ms is None else {"planner.deadline_ms": deadline_ms}
+    scenario = load_scenario(scenario_name, **overrides)
     walls = []
     for _ in range(max(1, repeats)):
         planner = make_planner("branch", scenario)
@@ -301,9 +311,11 @@ def closed_loop(scenario_name: str, repeats: int = LOOP_REPEATS) -> dict[str, An
         walls.append(time.perf_counter() - start)
     wall_s = float(np.median(walls))
     duration_s = float(result.summary["duration_s"])
+    budget = scenario.settings.planner.budget_ms
     return {
         "scenario": scenario_name,
         "planner": "branch",
+        "deadline_ms": budget if math.isfinite(budget) else None,
         "duration_s": duration_s,
         "wall_s": wall_s,
         "wall_s_runs": walls,
@@ -456,7 +468,8 @@ def _deadline_stats(
     over = [r["ms"] - deadline_ms for r in records] if deadline_ms is not None else []
     lost, lost_rel, fell_back = 0.0, 0.0, 0
     compared = 0
-    total = 0.0  # the exhaustive search's cost summed over every compared cycle
+    gained = 0.0
+    total = 0.0  # the exhaustive search's cost summed over every checked cycle
     for r in records:
         r["overrun"] = r["ms"] > limit
         inf_record = exhaustive.get((r["case"], r["index"]))
@@ -468,9 +481,12 @@ def _deadline_stats(
         if not math.isfinite(r["cost"]) and math.isfinite(inf_record["cost"]):
             fell_back += 1
         elif math.isfinite(r["cost"]) and math.isfinite(inf_record["cost"]):
-            lost += r["cost"] - inf_record["cost"]
-            gap = (r["cost"] - inf_record["cost"]) / max(abs(inf_record["cost"]), 1.0)
-            lost_rel = max(lost_rel, gap)
+            # a loss only: a cut cycle that came out cheaper (another local optimum, or
+            # a different warm-start history) does not pay for another's loss
+            diff = r["cost"] - inf_record["cost"]
+            lost += max(diff, 0.0)
+            gained += max(-diff, 0.0)
+            lost_rel = max(lost_rel, diff / max(abs(inf_record["cost"]), 1.0))
     return {
         "deadline_ms": deadline_ms,
         "slack_ms": DEADLINE_SLACK_MS,
@@ -479,6 +495,7 @@ def _deadline_stats(
         "max_over_deadline_ms": float(max(over)) if over else None,
         "cut_cycles_compared": compared,
         "cost_lost": lost,
+        "cost_gained": gained,
         "cost_exhaustive_total": total,
         "cost_lost_rel": lost / total if total > 0 else None,
         "cost_lost_max_rel": lost_rel,
@@ -625,25 +642,31 @@ def _targets(rows: list[dict[str, Any]], loops: list[dict[str, Any]]) -> dict[st
             median = branch[scenario]["default"]["median_ms"]
             limit = TARGETS[f"{scenario}_median_ms"]
             check(f"{scenario}_median_ms<=2", median, median <= limit)
-    overruns = sum(row["deadline"]["overruns"] for row in rows)
+    ours = list(branch.values())
+    timed = bool(ours) and all(row["deadline"]["deadline_ms"] is not None for row in ours)
+    overruns = sum(row["deadline"]["overruns"] for row in ours) if timed else None
     check("overruns==0", overruns, overruns == 0)
-    lost = sum(row["deadline"]["cost_lost"] for row in rows)
-    total = sum(row["deadline"]["cost_exhaustive_total"] for row in rows)
-    lost_rel = lost / total if total > 0 else None
+    fallbacks = sum(row["deadline"]["cut_fallbacks"] for row in ours) if timed else None
+    check("cut_fallbacks==0", fallbacks, fallbacks == 0)
+    lost = sum(row["deadline"]["cost_lost"] for row in ours)
+    total = sum(row["deadline"]["cost_exhaustive_total"] for row in ours)
+    lost_rel = lost / total if timed and total > 0 else None
     check(
         "cost_lost_rel<=0.005",
         lost_rel,
         lost_rel is not None and lost_rel <= TARGETS["cost_lost_rel"],
     )
-    checked = sum(row["default"]["checked_cycles"] for row in rows)
-    matched = checked - sum(row["default"]["answer_mismatches"] for row in rows)
+    checked = sum(row["default"]["checked_cycles"] for row in ours)
+    matched = checked - sum(row["default"]["answer_mismatches"] for row in ours)
     fraction = matched / checked if checked else None
     check(
         "answers_match_fraction>=0.995",
         fraction,
         fraction is not None and fraction >= TARGETS["answers_match_fraction"],
     )
-    for loop in loops:
+    # at the deadline when it ran there (the planner users get), else as shipped
+    at_deadline = [loop for loop in loops if loop.get("deadline_ms") is not None] or loops
+    for loop in at_deadline:
         rtf = loop["real_time_factor"]
         check(
             f"{loop['scenario']}_real_time_factor>=20", rtf, rtf >= TARGETS["real_time_factor_min"]
@@ -734,10 +757,22 @@ def run(
     scenarios = sorted({c.scenario for c in cases})
     with ProcessPoolExecutor(max_workers=1) as pool:  # a fresh worker, alone
         repeats = 1 if quick else LOOP_REPEATS
-        loops = list(pool.map(functools.partial(closed_loop, repeats=repeats), scenarios))
+        # at the shipped scenarios' setting (the exhaustive search) and at the deadline
+        budgets = [None] + ([deadline_ms] if math.isfinite(deadline_ms) else [])
+        jobs = [(name, budget) for budget in budgets for name in scenarios]
+        loops = list(
+            pool.map(
+                functools.partial(closed_loop, repeats=repeats),
+                [name for name, _ in jobs],
+                [budget for _, budget in jobs],
+            )
+        )
     for loop in loops:
         loop["planner_build_s"] = builds.get(loop["scenario"])
-        note(f"closed loop {loop['scenario']:<14} real-time factor {loop['real_time_factor']:.1f}")
+        note(
+            f"closed loop {loop['scenario']:<14}{_loop_budget(loop)} "
+            f"real-time factor {loop['real_time_factor']:.1f}"
+        )
     checks = []
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
         for item in pool.map(check_case, tasks):
@@ -820,8 +855,9 @@ def format_markdown(document: dict[str, Any]) -> str:
     lines.append("")
     for loop in document["closed_loop"]:
         lines.append(
-            f"- closed loop, {loop['scenario']}: {loop['duration_s']:.0f} s simulated in "
-            f"{loop['wall_s']:.2f} s, real-time factor {loop['real_time_factor']:.1f}"
+            f"- closed loop, {loop['scenario']}{_loop_budget(loop)}: {loop['duration_s']:.0f} s "
+            f"simulated in {loop['wall_s']:.2f} s, real-time factor "
+            f"{loop['real_time_factor']:.1f}"
         )
     memory = document["peak_memory_mb"]
     lines.append(
@@ -830,6 +866,15 @@ def format_markdown(document: dict[str, Any]) -> str:
     )
     lines.extend(_deadline_lines(document, "- ", targets=True))
     return "\n".join(lines)
+
+
+def _loop_budget(loop: dict[str, Any]) -> str:
+    """`` (deadline 100 ms)`` / `` (deadline inf)`` for a closed-loop line; documents saved
+    before the closed loop ran at a deadline say nothing."""
+    if "deadline_ms" not in loop:
+        return ""
+    budget = loop["deadline_ms"]
+    return f" (deadline {'inf' if budget is None else f'{budget:g} ms'})"
 
 
 def _deadline_lines(document: dict[str, Any], prefix: str, targets: bool = False) -> list[str]:
@@ -843,13 +888,25 @@ def _deadline_lines(document: dict[str, Any], prefix: str, targets: bool = False
             f"{deadline['slack_ms']:g} ms): {deadline['cut_cycles']} cycles cut, "
             f"{deadline['overruns']} overruns"
         )
-        lost = [row["deadline"].get("cost_lost_rel") for row in document["results"]]
-        if any(x is not None for x in lost):
-            total_lost = sum(row["deadline"]["cost_lost"] for row in document["results"])
-            total = sum(row["deadline"]["cost_exhaustive_total"] for row in document["results"])
+        per_planner: dict[str, list[float]] = {}
+        for row in document["results"]:
+            figures = row["deadline"]
+            if budget is None or "cost_exhaustive_total" not in figures:
+                continue  # no deadline, or a document saved before these figures
+            sums = per_planner.setdefault(row["planner"], [0.0, 0.0, 0.0])
+            sums[0] += figures["cost_lost"]
+            sums[1] += figures["cost_exhaustive_total"]
+            sums[2] += figures["cut_fallbacks"]
+        if per_planner:
+            parts = [
+                f"{name} {lost:.4g} of {total:.6g} ({100 * lost / total:.3f} %, "
+                f"{fallbacks:.0f} cut into braking)"
+                for name, (lost, total, fallbacks) in sorted(per_planner.items())
+                if total > 0
+            ]
             lines.append(
-                f"{prefix}cost lost to the deadline against `inf`: {total_lost:.4g} of "
-                f"{total:.6g} summed over every cycle ({100 * total_lost / total:.3f} %)"
+                f"{prefix}cost lost to the deadline against `inf`, summed over every "
+                f"recorded cycle: {'; '.join(parts)}"
             )
     mismatched = [
         f"{row['planner']} {case} cycle {index}"
@@ -905,7 +962,8 @@ def format_table(document: dict[str, Any]) -> str:
     lines.append("")
     for loop in document["closed_loop"]:
         lines.append(
-            f"closed loop {loop['scenario']:<14} {loop['duration_s']:.0f} s simulated in "
+            f"closed loop {loop['scenario']:<14}{_loop_budget(loop)} {loop['duration_s']:.0f} s "
+            "simulated in "
             f"{loop['wall_s']:.2f} s (median of {len(loop.get('wall_s_runs', [0]))}): "
             f"real-time factor {loop['real_time_factor']:.1f} "
             f"(planner built once per process in {fmt(loop['planner_build_s'], '.1f')} s)"

@@ -2,18 +2,20 @@
 
 Structure only, no timing: a budget too small for any solve cuts the whole search and
 the plan is the verified incumbent (last plan shifted) or comfortable braking; a budget
-that never runs out gives the plans of the exhaustive search bit for bit.
+that never runs out gives the plans of the exhaustive search bit for bit once a cycle has
+solved (a first cycle stages its tries); a rescue share no rescue fits in leaves them.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
 from benchmarks.problems import Case, load_cases
 from sumo_branch.planners import make_planner
-from sumo_branch.planners.mpc import TreeMpcPlanner
+from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
 from sumo_branch.planners.mpc.problem import AHEAD
 from sumo_branch.planners.mpc.solver import IPOPT, STOPPED_STATUS, set_wall_deadline
 from tests.plan_checks import check_plan
@@ -90,8 +92,13 @@ def test_a_budget_that_never_runs_out_is_the_exhaustive_search(
 ) -> None:
     case = cases[name]
     exhaustive, clocked = _planner(case), _planner(case)
-    clocked.deadline_ms = 1e9  # every check reads the clock, none cuts
-    for obs in case.observations[:12]:
+    # The first cycle of a finite budget stages its tries (every contender's short SQP
+    # before any long one): a different visiting order, so both start from one
+    # exhaustive cycle; from then on every check reads the clock and none cuts.
+    first = case.observations[0]
+    assert exhaustive.plan(first).u0_mps2 == clocked.plan(first).u0_mps2
+    clocked.deadline_ms = 1e9
+    for obs in case.observations[1:12]:
         a, b = exhaustive.plan(obs), clocked.plan(obs)
         assert a.u0_mps2 == b.u0_mps2 and a.cost == b.cost
         assert a.info.get("orders") == b.info.get("orders")
@@ -99,6 +106,34 @@ def test_a_budget_that_never_runs_out_is_the_exhaustive_search(
             c["status"] for c in b.info["combinations"]
         ]
         assert "deadline_cut" not in a.info and b.info["deadline_cut"] is False
+
+
+def test_with_a_plan_in_hand_the_rescues_wait_for_their_share(cases: dict[str, Case]) -> None:
+    """``rescue_share``: once a combination has solved, the Ipopt rescues start only
+    before that share of the budget. With a share no rescue fits in, every contender SQP
+    could not solve is left as cut (its SQP status kept) and the plan is the best solved
+    one."""
+    case = cases["merge_keep"]
+    scenario = case.load_scenario()
+    # a share of 1e-12 of a budget that never runs out: 1e-3 ms, less than a cycle's
+    # set-up takes before its first solve
+    settings = replace(_planner(case).solver_settings, rescue_share=1e-12)
+    shared = TreeMpcPlanner(scenario, CONFIGS["branch"], solver_settings=settings)
+    shared.deadline_ms = 1e9
+    left, previous = 0, None
+    for index, obs in enumerate(case.observations[:8]):
+        b = shared.plan(obs)
+        assert not b.fallback and not b.info.get("incumbent_used")
+        check_plan(b, scenario, obs)
+        solved = [c for c in b.info["combinations"] if c["cost"] is not None]
+        assert b.cost == min(c["cost"] for c in solved)
+        for c in b.info["combinations"]:
+            # Ipopt only as last cycle's best combination's own route, never a rescue
+            assert c["method"] != IPOPT or c["orders"] == previous
+            if index > 0:  # (cycle 0 is staged: a cut there may be a long SQP left)
+                left += c["status"].startswith("cut: ") and c["attempts"] > 0
+        previous = b.info["orders"]
+    assert left > 0  # the recorded merge has rescues to leave (cycles 1-5)
 
 
 def test_ipopt_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:

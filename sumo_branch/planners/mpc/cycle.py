@@ -49,9 +49,11 @@ class SolverRoute(Enum):
     SQP = "sqp"
     """The SQP attempts only."""
     SQP_QUICK = "sqp_quick"
-    """Short SQP tries only (on the whole tree)."""
+    """Short SQP tries only on the whole tree (a one-branch problem, cheap, gets the
+    ``SQP`` route's tries)."""
     SQP_LONG = "sqp_long"
-    """The long SQP from the last guess only (after a pass of short tries)."""
+    """The long SQP from the last guess only: the second pass of a staged first cycle
+    (finite budget), after every contender's short tries."""
     IPOPT = "ipopt"
     """Ipopt from the first guess only."""
 

@@ -31,8 +31,11 @@ The cycle has a time budget (``planner.deadline_ms``, :mod:`.deadline`), checked
 solves: once it is spent the remaining combinations are left (``cut``) and the plan is
 the best that passes the constraint check: a solved combination, last cycle's plan
 shifted (the *incumbent*, checked on this cycle's problem), else the fallback's
-comfortable braking, checked too. The visiting order stays the exhaustive search's, so
-``deadline_ms = inf`` gives its plans bit for bit.
+comfortable braking, checked too. With a finite budget, once a plan is in hand the
+expensive tries (Ipopt rescues, a first cycle's long SQP) get
+``SolverSettings.rescue_share`` of it only, and a first cycle gives every contender its
+short SQP tries before any gets the long one; otherwise the visiting order is the
+exhaustive search's, and ``deadline_ms = inf`` gives its plans bit for bit.
 
 ``Plan.info["combinations"]`` lists every combination of the cycle with what happened to
 it: solved (status, cost, iterations, attempts, time, solver), ``pruned: <reason>``,
@@ -349,27 +352,42 @@ class TreeMpcPlanner:
             else:
                 route = SolverRoute.SQP_QUICK
             best, solved = self._try(orders, observation, cycle, best, entries, route)
-            if entries[orders].status.startswith(CUT):
+            entry = entries[orders]
+            if entry.status.startswith(CUT):
                 budget.cut(orders)
+                # last cycle's best, whose SQP tries all failed before the deadline
+                # stopped its Ipopt attempt: SQP failed on it all the same
+                if entry.attempts > 0 and route is SolverRoute.SQP_THEN_IPOPT:
+                    unsolved.append(orders)
             elif not solved:
                 unsolved.append(orders)
         # The long SQP of a staged first cycle, and the Ipopt rescues below, are the
         # expensive tries: with a plan in hand they are improvements and get a share of
-        # the budget only (``SolverSettings.rescue_share``).
-        if staged and self.solver_settings.method == SQP and not cycle.tree.from_model:
+        # the budget only (``SolverSettings.rescue_share``). (On a one-branch problem,
+        # and for a combination that failed last cycle, the first pass already made
+        # every try the exhaustive search makes.)
+        whole_tree = cycle.tree.realised is None
+        sqp_route = self.solver_settings.method == SQP and not cycle.tree.from_model
+        if staged and whole_tree and sqp_route:
             for orders in list(unsolved):
+                if orders in self._failed or entries[orders].status.startswith(CUT):
+                    continue
                 if best is not None and bound.exceeds(orders, best.result.f):
                     continue
                 first = entries[orders]
                 limit = None if best is None else share * budget.budget_ms
-                if not budget.fits(self._expected_ms(SQP, cycle.tree.realised is None), limit):
+                if not budget.fits(self._expected_ms(SQP, whole_tree), limit):
                     entries[orders] = replace(first, status=f"{CUT}: {first.status}")
                     budget.cut(orders)
                     continue
                 best, solved = self._try(
                     orders, observation, cycle, best, entries, SolverRoute.SQP_LONG
                 )
-                entries[orders] = first.then(entries[orders])
+                later = entries[orders]
+                if later.status.startswith(CUT):  # the budget ran out just before it
+                    later = replace(later, status=f"{CUT}: {first.status}")
+                    budget.cut(orders)
+                entries[orders] = first.then(later)
                 if solved:
                     unsolved.remove(orders)
         # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
@@ -403,9 +421,13 @@ class TreeMpcPlanner:
                     )
                 finally:
                     set_wall_deadline(budget.wall_time_s())
-                entries[orders] = first.then(entries[orders])
-                if entries[orders].status.startswith(CUT):  # Ipopt stopped at the deadline
+                later = entries[orders]
+                if later.status.startswith(CUT):  # Ipopt stopped at the deadline or share
+                    if limit is not None:
+                        stopped = later.status.replace("deadline stopped", "rescue share stopped")
+                        later = replace(later, status=stopped)
                     budget.cut(orders)
+                entries[orders] = first.then(later)
         # SQP failed on these (each was tried in the SQP pass); a rescue the deadline cut
         # afterwards does not make that failure less real
         for orders in unsolved:
@@ -614,8 +636,9 @@ class TreeMpcPlanner:
 
         SQP from every guess, a short try from all but the last, then Ipopt (the robust
         route) from the first (:class:`~.cycle.SolverRoute`: ``SQP_THEN_IPOPT``; ``SQP``:
-        no Ipopt; ``SQP_QUICK``: only short SQP tries on the whole tree; ``IPOPT``: only
-        Ipopt from the first). On the whole tree (the expensive problems), a combination
+        no Ipopt; ``SQP_QUICK``: only short SQP tries on the whole tree; ``SQP_LONG``:
+        the long SQP from the last guess only; ``IPOPT``: only Ipopt from the first).
+        On the whole tree (the expensive problems), a combination
         that failed last cycle gets only one short SQP try, and Ipopt not two cycles in a
         row once even Ipopt could not solve it (such combinations rarely solve the next
         cycle either; SQP still tries every cycle); the one-branch problems are cheap and

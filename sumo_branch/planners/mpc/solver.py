@@ -87,12 +87,14 @@ class SolverSettings:
             1.13 became 25.9; measured cost of the rescue in the README). Without any
             solved combination the contenders always get the rescue.
         warm_start_duals: SQP from last cycle's solution starts from its multipliers too.
-        rescue_share: with a finite deadline and a plan already in hand, the Ipopt
-            rescues end by this fraction of the deadline (Ipopt is stopped there): a
-            rescue is an improvement, not a need, and on the recorded merge problems the
-            rescues that run past it fail (``Maximum_Iterations_Exceeded``) in the
-            exhaustive search too. Without a plan in hand they may use the whole budget.
-            No effect with ``deadline_ms = inf``.
+        rescue_share: with a finite deadline and a plan already in hand, the expensive
+            tries — the Ipopt rescues and a first cycle's long SQP pass — start only
+            before this fraction of the deadline, and a rescuing Ipopt is stopped there
+            (an SQP solve, once started, runs to its end): they are improvements, not
+            needs, and on the recorded merge problems the rescues that ran past it
+            failed (``Maximum_Iterations_Exceeded``) in the exhaustive search too.
+            Without a plan in hand they may use the whole budget. No effect with
+            ``deadline_ms = inf``.
     """
 
     method: str = SQP
