@@ -264,6 +264,7 @@ class _Loop:
         self.solve_ms: list[float] = []
         self.solver_failures = 0
         self.fallbacks = 0
+        self.deadline_cuts = 0
         self.sumo_collisions: set[str] = set()
         self.red_light_violation = False
         self.cost = 0.0
@@ -392,6 +393,8 @@ class _Loop:
         self.solve_ms.append(plan.solve_ms)
         if plan.fallback:
             self.fallbacks += 1
+        if plan.info.get("deadline_cut"):
+            self.deadline_cuts += 1
         if plan.status != "ok":
             self.solver_failures += 1
         if self.on_plan is not None:
@@ -473,5 +476,7 @@ class _Loop:
             "planning_cycles": len(self.solve_ms),
             "solver_failures": self.solver_failures,
             "fallbacks": self.fallbacks,
+            # cycles the planner's deadline cut (``planner.deadline_ms``; 0 with inf)
+            "deadline_cuts": self.deadline_cuts,
             "duration_s": float(t[-1] + self.scenario.settings.step_s) if len(t) else 0.0,
         }

@@ -11,11 +11,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from benchmarks.problems import Case, load_cases
 from sumo_branch.planners import make_planner
 from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
+from sumo_branch.planners.mpc.cycle import SolverRoute
 from sumo_branch.planners.mpc.problem import AHEAD
 from sumo_branch.planners.mpc.solver import IPOPT, STOPPED_STATUS, set_wall_deadline
 from tests.plan_checks import check_plan
@@ -165,3 +167,43 @@ def test_cli_deadline_option_sets_the_scenario_setting() -> None:
     assert "planner.deadline_ms" not in cli._overrides(parser.parse_args(["run", "merge"]))
     with pytest.raises(SystemExit):
         parser.parse_args(["plan", "merge", "--deadline-ms", "0"])
+
+
+def test_an_episode_counts_the_cycles_its_deadline_cut() -> None:
+    """``deadline_cuts`` in the episode summary (and the study tables): every cycle of a
+    budget no solve fits in, none as shipped (``inf``)."""
+    from sumo_branch.cosim import run_episode
+    from sumo_branch.scenario import load_scenario
+
+    shipped = load_scenario("merge", duration_s=2.0)
+    tiny = shipped.with_overrides(**{"planner.deadline_ms": TINY_MS})
+    summaries = [run_episode(s, make_planner("branch", s)).summary for s in (shipped, tiny)]
+    assert summaries[0]["deadline_cuts"] == 0
+    assert summaries[1]["deadline_cuts"] == summaries[1]["planning_cycles"] == 10
+    assert not summaries[1]["collision"]  # braking or the checked shifted plan, each cycle
+
+
+def test_an_ipopt_solve_the_deadline_stopped_goes_on_next_cycle(cases: dict[str, Case]) -> None:
+    """Anytime across cycles: the iterate of an Ipopt solve stopped at the deadline is the
+    combination's first guess next cycle (shifted), when it has no solution to start
+    from; a solution replaces it."""
+    case = cases["merge_keep"]
+    planner = _planner(case)
+    planner.deadline_ms = 1e9
+    observation = case.observations[0]
+    cycle = planner._cycle(observation, planner._branching_estimate(observation))
+    orders = (AHEAD,) * planner.spec.n_branches
+    set_wall_deadline(0.0)  # long past: Ipopt stops after its first iteration
+    try:
+        result, _, entry = planner._solve_combination(orders, observation, cycle, SolverRoute.IPOPT)
+    finally:
+        set_wall_deadline(math.inf)
+    assert result is None and entry.status.startswith("cut: deadline stopped ipopt")
+    t_stopped, stopped = planner._stopped[orders]
+    assert t_stopped == observation.t_s
+    later = case.observations[1]
+    first_guess = next(planner._guesses(orders, later.t_s, cycle.tree.k_known))
+    shift = round((later.t_s - observation.t_s) / planner.dt_s)
+    assert shift >= 1
+    assert np.array_equal(first_guess[:-shift], stopped[shift:])
+    assert np.array_equal(first_guess[-1], stopped[-1])

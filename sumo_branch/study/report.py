@@ -65,7 +65,8 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
 
     Columns: the group columns, ``episodes``, ``failed_episodes``, for each measure
     ``<measure>_mean``, ``<measure>_ci95``, ``<measure>_n``, ``collisions``,
-    ``red_light_violations``, ``solver_failures``, ``solve_ms_median``, ``solve_ms_p95``.
+    ``red_light_violations``, ``solver_failures``, ``deadline_cuts`` (cycles the planning
+    deadline cut, summed), ``solve_ms_median``, ``solve_ms_p95``.
     """
     table = results.episodes
     keys = group_columns(results)
@@ -85,6 +86,7 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
         row["collisions"] = _count(ok, "collision")
         row["red_light_violations"] = _count(ok, "red_light_violation")
         row["solver_failures"] = _count(ok, "solver_failures")
+        row["deadline_cuts"] = _count(ok, "deadline_cuts")
         row["solve_ms_median"] = _quantile(ok, "solve_ms_median", 0.5)
         row["solve_ms_p95"] = _quantile(ok, "solve_ms_p95", 0.95)
         row["_order"] = group["_order"].min()

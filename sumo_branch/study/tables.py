@@ -35,6 +35,8 @@ WALL_CLOCK_COLUMNS = (
     "wall_s",
     "worker",
     "finished_at",
+    # how many cycles a finite planning deadline cut depends on the host's load too
+    "deadline_cuts",
 )
 
 _STRING = "string"
@@ -66,6 +68,7 @@ _DTYPES: dict[str, str] = {
     "planning_cycles": "Int64",
     "solver_failures": "Int64",
     "fallbacks": "Int64",
+    "deadline_cuts": "Int64",
     "duration_s": "float64",
     "wall_s": "float64",
     "worker": _STRING,

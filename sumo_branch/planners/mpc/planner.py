@@ -169,6 +169,8 @@ class TreeMpcPlanner:
         self.kind = scenario.conflict_kind
         self._decides = self.kind.decision_model(scenario.settings.decision) is not None
         self._warm: dict[Orders, tuple[float, np.ndarray]] = {}
+        # the free inputs of an Ipopt solve the deadline stopped (finite budgets only)
+        self._stopped: dict[Orders, tuple[float, np.ndarray]] = {}
         # the multipliers of each problem's last solution (key: orders, realised column)
         self._duals: dict[tuple[Orders, int | None], tuple[ca.DM, ca.DM]] = {}
         self._failed: set[Orders] = set()
@@ -321,6 +323,7 @@ class TreeMpcPlanner:
                 continue
             entries[orders] = CombinationRecord(orders, f"pruned: {reason}")
             self._warm.pop(orders, None)
+            self._stopped.pop(orders, None)
         bound = CombinationBounds(self.spec, cycle.tree, cycle.values, relaxations)
         queue = list(contenders)
         if self._best_orders in queue:
@@ -458,6 +461,7 @@ class TreeMpcPlanner:
             return best, False
         assert prediction is not None
         self._failed.discard(orders)
+        self._stopped.pop(orders, None)
         self._warm[orders] = (observation.t_s, prediction.u)
         self._costs[orders] = float(result.f)
         if best is None or result.f < best.result.f:
@@ -518,6 +522,8 @@ class TreeMpcPlanner:
             iterations += result.iterations
             elapsed += result.solve_ms
             if result.status == STOPPED_STATUS:  # the deadline stopped Ipopt
+                if column is None and np.all(np.isfinite(result.x)):
+                    self._stopped[orders] = (observation.t_s, problem.free_inputs(result.x))
                 status = f"{CUT}: deadline stopped {method} after {result.iterations} iterations"
                 entry = CombinationRecord(
                     orders, status, None, iterations, attempts, elapsed, NOT_SOLVED
@@ -688,13 +694,23 @@ class TreeMpcPlanner:
             if AHEAD in orders:
                 warm = np.minimum(warm + WARM_NUDGE_MPS2, self.spec.accel_max_mps2)
             yield warm
+        else:
+            # an Ipopt solve the deadline stopped last cycle goes on from where it was
+            # (anytime across cycles; only with a finite budget)
+            stopped = self._shifted(self._stopped.get(orders), t_s)
+            if stopped is not None:
+                yield stopped
         yield self._order_inputs(orders, k_known, shared=AHEAD)
         if warm is None and orders not in self._failed:
             yield self._order_inputs(orders, k_known, shared=None)
 
     def _warm_inputs(self, orders: Orders, t_s: float) -> np.ndarray | None:
         """This combination's previous applied inputs, shifted by the elapsed steps."""
-        source = self._warm.get(orders)
+        return self._shifted(self._warm.get(orders), t_s)
+
+    def _shifted(self, source: tuple[float, np.ndarray] | None, t_s: float) -> np.ndarray | None:
+        """Inputs ``(t [s], (N, J))`` of an earlier cycle, shifted to ``t_s`` [s] (the
+        last row held); ``None`` without any, or when they are older than the horizon."""
         if source is None:
             return None
         t_prev, u_prev = source
