@@ -338,7 +338,6 @@ class TreeMpcPlanner:
         # contender gets its short SQP tries before any gets the long one: cheap work
         # first, so the deadline cuts the expensive tries, not the untried combinations.
         staged = budget.finite and self._best_orders is None
-        share = self.solver_settings.rescue_share
         for orders in queue:
             if not budget.fits():  # before the bound: it costs time too
                 entries[orders] = CombinationRecord(orders, f"{CUT}: deadline")
@@ -377,20 +376,9 @@ class TreeMpcPlanner:
                     continue
                 if best is not None and bound.exceeds(orders, best.result.f):
                     continue
-                first = entries[orders]
-                limit = None if best is None else share * budget.budget_ms
-                if not budget.fits(self._expected_ms(SQP, whole_tree), limit):
-                    entries[orders] = replace(first, status=f"{CUT}: {first.status}")
-                    budget.cut(orders)
-                    continue
-                best, solved = self._try(
+                best, solved = self._second_try(
                     orders, observation, cycle, best, entries, SolverRoute.SQP_LONG
                 )
-                later = entries[orders]
-                if later.status.startswith(CUT):  # the budget ran out just before it
-                    later = replace(later, status=f"{CUT}: {first.status}")
-                    budget.cut(orders)
-                entries[orders] = first.then(later)
                 if solved:
                     unsolved.remove(orders)
         # The Ipopt rescue of the contenders SQP could not solve, after the SQP pass and
@@ -407,30 +395,9 @@ class TreeMpcPlanner:
                     continue  # it had its Ipopt attempt, or the deadline left it
                 if best is not None and bound.exceeds(orders, best.result.f):
                     continue
-                # with a plan in hand a rescue is an improvement: it gets a share of the
-                # budget only (SolverSettings.rescue_share)
-                limit = None if best is None else share * budget.budget_ms
-                expected = self._expected_ms(IPOPT, cycle.tree.realised is None)
-                if not budget.fits(expected, limit):
-                    first = entries[orders]
-                    entries[orders] = replace(first, status=f"{CUT}: {first.status}")
-                    budget.cut(orders)
-                    continue
-                first = entries[orders]
-                set_wall_deadline(budget.wall_time_s(limit))
-                try:
-                    best, _ = self._try(
-                        orders, observation, cycle, best, entries, SolverRoute.IPOPT
-                    )
-                finally:
-                    set_wall_deadline(budget.wall_time_s())
-                later = entries[orders]
-                if later.status.startswith(CUT):  # Ipopt stopped at the deadline or share
-                    if limit is not None:
-                        stopped = later.status.replace("deadline stopped", "rescue share stopped")
-                        later = replace(later, status=stopped)
-                    budget.cut(orders)
-                entries[orders] = first.then(later)
+                best, _ = self._second_try(
+                    orders, observation, cycle, best, entries, SolverRoute.IPOPT
+                )
         # SQP failed on these (each was tried in the SQP pass); a rescue the deadline cut
         # afterwards does not make that failure less real
         for orders in unsolved:
@@ -440,6 +407,49 @@ class TreeMpcPlanner:
                 self._costs.pop(orders, None)
         self._best_orders = None if best is None else best.orders
         return best, [entries[orders] for orders in cycle.combinations]
+
+    def _second_try(
+        self,
+        orders: Orders,
+        observation: Observation,
+        cycle: Cycle,
+        best: Solved | None,
+        entries: dict[Orders, CombinationRecord],
+        route: SolverRoute,
+    ) -> tuple[Solved | None, bool]:
+        """An expensive try after the SQP pass (the staged long SQP, an Ipopt rescue).
+
+        With a plan in hand it is an improvement, not a need: it starts only before
+        ``SolverSettings.rescue_share`` of the budget, and a rescuing Ipopt is stopped
+        there. Records both rounds in ``entries[orders]`` (the first's status kept under
+        ``cut:`` when the budget left no room for it) and any cut in the budget.
+
+        Returns:
+            The cycle's best so far, and whether this try solved the combination.
+        """
+        budget = self._budget
+        first = entries[orders]
+        limit = None if best is None else self.solver_settings.rescue_share * budget.budget_ms
+        method = IPOPT if route is SolverRoute.IPOPT else SQP
+        if not budget.fits(self._expected_ms(method, cycle.tree.realised is None), limit):
+            entries[orders] = replace(first, status=f"{CUT}: {first.status}")
+            budget.cut(orders)
+            return best, False
+        set_wall_deadline(budget.wall_time_s(limit))
+        try:
+            best, solved = self._try(orders, observation, cycle, best, entries, route)
+        finally:
+            set_wall_deadline(budget.wall_time_s())
+        later = entries[orders]
+        if later.status.startswith(CUT):
+            if later.status == f"{CUT}: deadline":  # no room left for it after all
+                later = replace(later, status=f"{CUT}: {first.status}")
+            elif limit is not None:  # Ipopt stopped at the share
+                stopped = later.status.replace("deadline stopped", "rescue share stopped")
+                later = replace(later, status=stopped)
+            budget.cut(orders)
+        entries[orders] = first.then(later)
+        return best, solved
 
     def _try(
         self,
