@@ -70,18 +70,32 @@ def test_a_tiny_budget_returns_the_shifted_plan_when_it_passes(
     assert plan.u0_mps2 == pytest.approx(likeliest.av.u_mps2[shift], abs=1e-9)
 
 
-def test_a_tiny_budget_without_a_plan_brakes_and_checks_the_braking(
-    cases: dict[str, Case],
+@pytest.mark.parametrize("name", ["intersection_cross", "merge_keep"])
+def test_a_tiny_budget_without_a_plan_takes_the_gentlest_checked_way_out(
+    cases: dict[str, Case], name: str
 ) -> None:
-    case = cases["intersection_cross"]
+    """No plan and no incumbent: hold the last input (or the speed) for one period if
+    comfortable braking after it passes the constraint check, else brake now."""
+    case = cases[name]
     scenario = case.load_scenario()
     planner = _planner(case)
     planner.deadline_ms = TINY_MS
-    plan = planner.plan(case.observations[0])
+    obs = case.observations[0]
+    plan = planner.plan(obs)
     assert plan.fallback and plan.status == "fallback: cut: deadline"
     assert plan.info["deadline_cut"] and plan.info["incumbent"] == "none"
-    assert plan.u0_mps2 == -scenario.settings.ego.comfort_brake_mps2
-    assert plan.info["braking_check"]["passed"]
+    check = plan.info["braking_check"]
+    assert check["passed"]
+    brake = scenario.settings.ego.comfort_brake_mps2
+    if check["hold_mps2"] is None:
+        assert plan.u0_mps2 == -brake
+    else:  # far from the conflict at the start of an episode: no need to brake yet
+        assert plan.u0_mps2 == check["hold_mps2"] in (obs.ego_u_prev_mps2, 0.0)
+        assert plan.u0_mps2 > -brake
+    # braking now is checked as well, and passes wherever holding first passed
+    cycle = planner._cycle(obs, planner._branching_estimate(obs))
+    now = planner._braking_check(replace(obs, ego_u_prev_mps2=-brake), cycle)
+    assert now["passed"]
     # the next cycle without a deadline: the planner goes on as if nothing had happened
     planner.deadline_ms = math.inf
     again = planner.plan(case.observations[1])

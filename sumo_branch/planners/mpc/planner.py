@@ -1020,7 +1020,13 @@ class TreeMpcPlanner:
         branches: tuple[BranchPlan, ...] = ()
         u0 = None
         if cycle is not None:
-            info["braking_check"] = self._braking_check(observation, cycle)
+            check = self._braking_check(observation, cycle)
+            info["braking_check"] = check
+            if check["passed"] and check["hold_mps2"] is not None:
+                u0 = check["hold_mps2"]
+                info["fallback"] = (
+                    f"hold {u0:.3g} m/s^2 for one period: comfortable braking after it passes"
+                )
         elif previous is not None and not previous.fallback and previous.branches:
             branch = self._fallback_branch(observation, previous)
             shift = int(np.searchsorted(branch.av.t_s, observation.t_s - 1e-9))
@@ -1043,32 +1049,52 @@ class TreeMpcPlanner:
         )
 
     def _braking_check(self, observation: Observation, cycle: Cycle) -> dict[str, Any]:
-        """Comfortable braking (to a standstill) evaluated on the cycle's combinations.
+        """The gentlest checked way out of a cut cycle without a plan.
+
+        Profiles tried in turn, each evaluated on every combination of the cycle: hold
+        the last applied input for one planning period, then brake comfortably to a
+        standstill; hold the speed (0 m/s²) for one period, then brake; brake now. The
+        first whose constraints hold for some combination (within the feasibility
+        tolerance) is taken: the AV can still brake comfortably after it, so the next
+        cycle starts from a state the braking still saves.
 
         Returns:
-            ``passed`` (some combination's constraints hold within the feasibility
-            tolerance), ``orders`` (the combination with the smallest violation) and
+            ``passed`` (a profile passed), ``hold_mps2`` (the input held for one period,
+            ``None``: brake now), ``orders`` (the combination with the smallest
+            violation of the profile taken, or of braking now when none passed) and
             ``violation`` [m, m/s].
         """
         n, n_br = self.spec.n_steps, self.spec.n_branches
         brake = self.scenario.settings.ego.comfort_brake_mps2
-        # brake until the speed reaches zero, then hold it (the model has no reverse)
-        steps = observation.ego.v_mps / max(brake, 1e-9) / self.dt_s
-        k = np.arange(n)
-        u = -brake * np.clip(steps - k, 0.0, 1.0)
-        w = np.repeat(u[:, None], n_br, axis=1)
-        best: tuple[float, Orders] | None = None
-        for orders in cycle.combinations:
-            problem = self.problem(orders)
-            violation = problem.violation(np.asarray(problem.rollout(w, cycle.p)).ravel(), cycle.p)
-            if best is None or violation < best[0]:
-                best = (violation, orders)
-        assert best is not None
-        return {
-            "passed": bool(best[0] <= self.solver_settings.feasibility_tol),
-            "orders": list(best[1]),
-            "violation": float(best[0]),
-        }
+        hold_steps = max(1, round(self.period_s / self.dt_s))
+        u_prev = float(np.clip(observation.ego_u_prev_mps2, -brake, self.spec.accel_max_mps2))
+        candidates: list[float | None] = [u_prev] + ([0.0] if u_prev != 0.0 else []) + [None]
+        found: dict[str, Any] = {}
+        for hold in candidates:
+            u = np.empty(n)
+            v = observation.ego.v_mps
+            for step in range(n):  # the profile, its speed kept non-negative
+                want = -brake if hold is None or step >= hold_steps else hold
+                u[step] = max(want, -v / self.dt_s) if v > 0.0 else max(want, 0.0)
+                v = max(0.0, v + u[step] * self.dt_s)
+            w = np.repeat(u[:, None], n_br, axis=1)
+            best: tuple[float, Orders] | None = None
+            for orders in cycle.combinations:
+                problem = self.problem(orders)
+                x = np.asarray(problem.rollout(w, cycle.p)).ravel()
+                violation = problem.violation(x, cycle.p)
+                if best is None or violation < best[0]:
+                    best = (violation, orders)
+            assert best is not None
+            found = {
+                "passed": bool(best[0] <= self.solver_settings.feasibility_tol),
+                "hold_mps2": hold,
+                "orders": list(best[1]),
+                "violation": float(best[0]),
+            }
+            if found["passed"]:
+                break
+        return found
 
     def _fallback_branch(self, observation: Observation, previous: Plan) -> BranchPlan:
         if observation.branch is not None:
