@@ -104,7 +104,11 @@ class ProcessBackend:
             while queue or running:
                 while queue and len(running) < workers:
                     spec = queue.popleft()
-                    running[pool.submit(run_spec, spec)] = spec
+                    try:
+                        running[pool.submit(run_spec, spec)] = spec
+                    except BrokenProcessPool as err:  # a worker died since the last wait
+                        queue.appendleft(spec)  # it never ran: not a suspect
+                        return list(running.values()), str(err)
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 broken: str | None = None
                 for future in done:
