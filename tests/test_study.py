@@ -309,3 +309,41 @@ def test_single_cycle_figures_are_skipped_without_their_planners(
     assert cycle_figures(tmp_path, note=notes.append) == []
     assert len(notes) == 4 and all("not registered" in n for n in notes)
     assert "planner(s) branch, contingency, robust" in notes[0]
+
+
+def test_a_pool_that_breaks_between_two_submissions_spares_the_queue(monkeypatch) -> None:
+    """A worker can die after one wait and before the next submission: ``submit`` then
+    raises ``BrokenProcessPool`` itself. The spec it could not submit never ran (back
+    to the queue), the ones in flight are the suspects, and the study goes on."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from sumo_branch.study import backends
+
+    class Pool:
+        """Runs every spec at once in this process, until ``breaks_at`` submissions."""
+
+        submissions = 0
+        breaks_at = 2
+
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            pass
+
+        def submit(self, fn: object, spec: str) -> Future:
+            Pool.submissions += 1
+            if Pool.submissions == Pool.breaks_at:
+                raise BrokenProcessPool("a worker died")
+            future: Future = Future()
+            future.set_result({"spec": spec})
+            return future
+
+        def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+            pass
+
+    monkeypatch.setattr(backends, "ProcessPoolExecutor", Pool)
+    monkeypatch.setattr(backends, "failed_record", lambda spec, why: {"failed": spec, "why": why})
+    emitted: list[dict] = []
+    backends.ProcessBackend(workers=1).run(["a", "b", "c"], emitted.append)
+    # "a" ran; submitting "b" found the pool broken with nothing in flight, so "b" went
+    # back to the queue and ran in the next pool, as did "c": nothing lost, no crash
+    assert emitted == [{"spec": "a"}, {"spec": "b"}, {"spec": "c"}]
