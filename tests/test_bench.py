@@ -242,18 +242,22 @@ def test_deadline_figures_by_hand() -> None:
         {"case": "a", "index": 1, "ms": 100.0 + slack + 1.0, "cost": 12.0, "deadline_cut": True},
         {"case": "a", "index": 2, "ms": 99.0, "cost": float("inf"), "deadline_cut": True},
         {"case": "a", "index": 3, "ms": 5.0, "cost": 7.0, "deadline_cut": False},
+        # cut but cheaper than the exhaustive search: a gain, which pays for no loss
+        {"case": "a", "index": 4, "ms": 100.0, "cost": 5.0, "deadline_cut": True},
     ]
     exhaustive = {
         ("a", 0): {"cost": 9.0},  # not cut: a different cost is not the deadline's
         ("a", 1): {"cost": 11.0},
         ("a", 2): {"cost": 4.0},  # cut into a fallback
         ("a", 3): {"cost": 6.0},
+        ("a", 4): {"cost": 6.5},
     }
     stats = bench._deadline_stats(records, exhaustive, 100.0)
-    assert stats["overruns"] == 1 and [r["overrun"] for r in records] == [0, 1, 0, 0]
-    assert stats["cut_cycles"] == stats["cut_cycles_compared"] == 2
+    assert stats["overruns"] == 1 and [r["overrun"] for r in records] == [0, 1, 0, 0, 0]
+    assert stats["cut_cycles"] == stats["cut_cycles_compared"] == 3
     assert stats["cut_fallbacks"] == 1
     assert stats["cost_lost"] == pytest.approx(12.0 - 11.0)
-    assert stats["cost_exhaustive_total"] == pytest.approx(9.0 + 11.0 + 4.0 + 6.0)
-    assert stats["cost_lost_rel"] == pytest.approx(1.0 / 30.0)
+    assert stats["cost_gained"] == pytest.approx(6.5 - 5.0)
+    assert stats["cost_exhaustive_total"] == pytest.approx(9.0 + 11.0 + 4.0 + 6.0 + 6.5)
+    assert stats["cost_lost_rel"] == pytest.approx(1.0 / 36.5)
     assert stats["cost_lost_max_rel"] == pytest.approx(1.0 / 11.0)
