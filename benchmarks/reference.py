@@ -29,7 +29,7 @@ import numpy as np
 
 from sumo_branch.models.cost import stage_cost
 from sumo_branch.models.decision import p_cross_at
-from sumo_branch.models.humans import HumanPolicy, PolicyKind, policy_acceleration
+from sumo_branch.models.humans import HumanPolicy, PolicyKind, av_leads, policy_acceleration
 from sumo_branch.models.vehicle import step
 from sumo_branch.planners.base import Observation
 from sumo_branch.planners.mpc.cycle import CombinationRecord, Cycle, Solved
@@ -135,7 +135,7 @@ class PaperProblem:
                     if hv_before[k, j]:
                         uh = policy_acceleration(before, spec.driver, xh, vh, xa, va, dt)
                     else:
-                        ahead = xa >= xh if reacts else False
+                        ahead = av_leads(xh, xa) if reacts else False
                         uh = policy_acceleration(
                             after, spec.driver, xh, vh, xa, va, dt, av_ahead=ahead
                         )
@@ -310,7 +310,7 @@ def _rollout(
                 after = HumanPolicy(spec.branches[j], kind, float(v_ref_h[j]), float(xi_stop[j]))
                 reacts = spec.interaction and orders[j] == AHEAD and kind is PolicyKind.FOLLOW
                 policy = before if hv_before[k, j] else after
-                ahead = bool(reacts and xa[k, j] >= xh[k, j])
+                ahead = bool(reacts and av_leads(xh[k, j], xa[k, j]))
                 uh = float(
                     policy_acceleration(
                         policy,

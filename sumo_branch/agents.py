@@ -13,13 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .kinds.merge import pick_by_probability
-from .models.humans import HumanPolicy, PolicyKind, policy_acceleration
+from .models.humans import HumanPolicy, PolicyKind, av_leads, policy_acceleration
 from .scenario import Scenario
 
 __all__ = ["BranchEvent", "HumanAgent", "TrafficLightAgent", "pick_by_probability"]
-
-_CRAWL_MPS = 0.1
-"""Speed below which a vehicle counts as standing when comparing arrival times [m/s]."""
 
 
 @dataclass
@@ -47,7 +44,8 @@ class HumanAgent:
     evaluated on the AV's actual state at that step, else stop (and go on, the kind's
     :meth:`~sumo_branch.kinds.base.ConflictKind.resumed_policy`, once the AV has left the
     conflict zone). After the switch a ``follow`` policy reacts to the AV when the AV is
-    the vehicle ahead (see :meth:`_av_leads`).
+    the vehicle ahead (:func:`~sumo_branch.models.humans.av_leads`, the rule the MPC
+    predicts with).
     """
 
     def __init__(self, scenario: Scenario, u_decision: float) -> None:
@@ -103,27 +101,12 @@ class HumanAgent:
             if resumed is not None:
                 self.policy = resumed
             self._resumed = True
-        av_ahead = xi_a is not None and self._av_leads(xi_h, v_h, av_xi, v_a)
+        av_ahead = xi_a is not None and bool(av_leads(xi_h, av_xi))
         return float(
             policy_acceleration(
                 self.policy, self.params, xi_h, v_h, av_xi, v_a, dt_s, av_ahead=av_ahead
             )
         )
-
-    @staticmethod
-    def _av_leads(xi_h: float, v_h: float, xi_a: float, v_a: float) -> bool:
-        """Whether the HV treats the AV as the vehicle ahead.
-
-        The AV must be ahead along the shared coordinate, and either already on the
-        shared lane (``xi_a >= 0``) or on its way to reach the merge point first at the
-        current speeds: a driver does not stop for a car waiting on the ramp that it
-        will pass anyway.
-        """
-        if xi_a <= xi_h:
-            return False
-        if xi_a >= 0.0:
-            return True
-        return -xi_a / max(v_a, _CRAWL_MPS) < max(-xi_h, 0.0) / max(v_h, _CRAWL_MPS)
 
     def _av_cleared(self, xi_a: float) -> bool:
         zone = self.scenario.ego_conflict.zone_length_m

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from sumo_branch.models.humans import PolicyKind, policy_acceleration
+from sumo_branch.models.humans import PolicyKind, av_leads, policy_acceleration
 from sumo_branch.models.vehicle import step
 from sumo_branch.planners.base import BranchPlan, Observation, Plan
 from sumo_branch.scenario import Scenario
@@ -133,9 +133,8 @@ def _check_human(
     for k in range(len(av.u_mps2)):
         xi_a, v_a = av.xi_m[k], av.v_mps[k]
         active = before if k < k_branch else policy
-        u = float(
-            policy_acceleration(active, params, s, v, xi_a, v_a, dt, av_ahead=reacts and xi_a >= s)
-        )
+        ahead = reacts and bool(av_leads(s, xi_a))
+        u = float(policy_acceleration(active, params, s, v, xi_a, v_a, dt, av_ahead=ahead))
         assert branch.hv.u_mps2[k] == pytest.approx(u, abs=STATE_TOL)
         s, v = step(s, v, u, dt)
         assert branch.hv.xi_m[k + 1] == pytest.approx(s, abs=STATE_TOL)

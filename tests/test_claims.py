@@ -12,9 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sumo_branch.agents import HumanAgent
 from sumo_branch.cosim import run_episode
-from sumo_branch.models.humans import vehicle_following, velocity_tracking
+from sumo_branch.models.humans import av_leads, vehicle_following, velocity_tracking
 from sumo_branch.planners import Observation, Plan, make_planner
 from sumo_branch.scenario import Scenario, load_scenario
 from sumo_branch.single_cycle import plan_at
@@ -56,7 +55,7 @@ def merge_ahead_violations(scenario: Scenario, records: pd.DataFrame, collision:
     for row in both.itertuples():
         policy = policies.get(row.human_policy, scenario.human_policy_before)
         v_ref = policy.v_ref_mps  # type: ignore[union-attr]
-        leads = HumanAgent._av_leads(row.human_xi_m, row.human_v_mps, row.ego_xi_m, row.ego_v_mps)
+        leads = av_leads(row.human_xi_m, row.ego_xi_m)
         if row.human_policy != "before" and leads:
             gap = row.ego_xi_m - row.human_xi_m
             raw = vehicle_following(row.human_v_mps, v_ref, gap, row.ego_v_mps, params)
@@ -102,18 +101,6 @@ def test_merge_from_standstill_single_cycle_goes_ahead_when_interaction_aware() 
     assert np.min(aware.branches[0].hv.u_mps2) < 0.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "model mismatch found by this test (issue 10; one leader rule for simulator and "
-        "prediction is issue 13 item 4): the simulated HV ignores an AV that waits on the "
-        "ramp (HumanAgent._av_leads: only an AV reaching the merge point first counts), the "
-        "prediction makes it yield as soon as xi_A >= xi_H; the AV plans ahead for 2 s, the "
-        "ahead combination fails at 2.0 s and it merges behind (closed-loop cost 385.7 vs "
-        "363.2 non-interactive); with the prediction's rule in the simulator the AV goes "
-        "ahead (cost 329.9, min gap 6.7 m)"
-    ),
-)
 def test_merge_from_standstill_interaction_aware_goes_ahead() -> None:
     """Closed loop, Branch MPC, interaction-aware: the AV ends ahead of the HV, no
     collision, and the simulated HV (braking no harder than its limit) stays d_safe back."""
@@ -124,12 +111,14 @@ def test_merge_from_standstill_interaction_aware_goes_ahead() -> None:
 
 
 def test_the_merge_claim_rejects_a_reckless_cut_in() -> None:
-    """The check above fails for an AV that floors it into the merge (full acceleration
-    from the standstill, ignoring the HV): the HV, which does not take an AV it reaches
-    first for its leader, runs into it (measured minimum gap -4.8 m)."""
-    scenario = load_scenario("merge_standstill")
+    """The check above fails for an AV that cuts in where the HV cannot make room: it
+    waits 1.5 s on the ramp, then floors it into the merge, ignoring the HV, whose
+    courtesy braking limit is 2 m/s^2 here (the HV yields to it, as the prediction
+    assumes, but no harder than that): they collide (measured minimum gap -5.0 m; with
+    the shipped 4 m/s^2 the HV makes room, minimum gap 16.5 m)."""
+    scenario = load_scenario("merge_standstill", **{"human.driver.brake_limit_mps2": 2.0})
     accel = scenario.settings.ego.accel_max_mps2
-    result = run_episode(scenario, ScriptedPlanner(lambda t_s: accel))
+    result = run_episode(scenario, ScriptedPlanner(lambda t_s: accel if t_s >= 1.5 else 0.0))
     broken = merge_ahead_violations(scenario, result.records, result.summary["collision"])
     print(broken)
     assert "collision" in broken, broken

@@ -12,6 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from xml.etree import ElementTree
 
+import casadi as ca
 import numpy as np
 import pandas as pd
 import pytest
@@ -19,6 +20,7 @@ import pytest
 from sumo_branch.agents import HumanAgent
 from sumo_branch.cli import main
 from sumo_branch.cosim import decision_draw, run_episode
+from sumo_branch.models.humans import av_leads, policy_acceleration
 from sumo_branch.scenario import load_scenario
 from sumo_branch.sumo.binaries import sumo_home
 from sumo_branch.sumo.geometry import conflict_point, route_geometry
@@ -421,3 +423,31 @@ def test_idm_baseline_yields_to_the_hv_from_a_standstill() -> None:
         summary = run_episode(base.with_random_initial(seed), seed=seed).summary
         assert not summary["collision"], (seed, summary["min_gap_m"])
         assert summary["min_gap_m"] is not None and summary["min_gap_m"] > 0.0
+
+
+def test_the_simulated_hv_yields_to_an_av_waiting_on_the_ramp_as_predicted() -> None:
+    """One leader rule (``models.humans.av_leads``) for the simulated HV and the MPC: an
+    AV standing on the ramp 35 m ahead along the merged lane's coordinate is the HV's
+    leader. By hand (merge_standstill, K_v 0.6, K_d 0.2, d_ref 12 m, HV at its 16 m/s
+    reference): ``min(0.6 (16 - 16), 0.6 (0 - 16) + 0.2 (35 - 12)) = -5.0``, bounded by
+    the courtesy limit to -4.0 m/s^2; an AV 10 m behind the HV is ignored (0.0)."""
+    scenario = load_scenario("merge_standstill")
+    agent = HumanAgent(scenario, decision_draw(0))
+    step_s = scenario.settings.step_s
+    xi_h = agent.xi_br_m + 1.0  # past s_br: decided (one type, "keep" at 16 m/s)
+    u_waiting = agent.acceleration(0.0, xi_h, 16.0, xi_h + 35.0, 0.0, step_s)
+    assert agent.event is not None and agent.event.policy == "keep"
+    assert u_waiting == pytest.approx(-4.0)
+    u_behind = agent.acceleration(0.1, xi_h, 16.0, xi_h - 10.0, 16.0, step_s)
+    assert u_behind == pytest.approx(0.0)
+    # the prediction's expression, symbolic, gives the same on both states
+    keep = {p.name: p for p in scenario.human_policies}["keep"]
+    params = scenario.settings.human.driver.params()
+    xh, vh, xa, va = (ca.SX.sym(n) for n in ("xh", "vh", "xa", "va"))
+    predicted = ca.Function(
+        "u_h",
+        [xh, vh, xa, va],
+        [policy_acceleration(keep, params, xh, vh, xa, va, step_s, av_ahead=av_leads(xh, xa))],
+    )
+    assert float(predicted(xi_h, 16.0, xi_h + 35.0, 0.0)) == pytest.approx(u_waiting, abs=1e-12)
+    assert float(predicted(xi_h, 16.0, xi_h - 10.0, 16.0)) == pytest.approx(u_behind, abs=1e-12)

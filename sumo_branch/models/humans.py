@@ -8,7 +8,9 @@ so the AV and the HV share one coordinate along the merged lane.
 Policies:
 
 - velocity tracking (eq. ``policy_velocity_tracking``): ``u = K_v (v_ref - v)``;
-- vehicle following (eq. ``policy_velocity_following``), when the AV is ahead: the paper
+- vehicle following (eq. ``policy_velocity_following``), when the AV is ahead
+  (:func:`av_leads`, ``xi_A >= xi_H``: the one leader rule of the simulator and the
+  prediction, paper: "the HV follows the AV if it is ahead"): the paper
   writes it as a case split on ``v < v_ref``; we use its continuous reading
   ``u = min(K_v (v_ref - v), K_v (v_lead - v) + K_d (d - d_ref))`` — the HV tracks its
   reference but never accelerates harder than the gap to the vehicle ahead allows. It is
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 from .sym import Scalar, clip, fmax, fmin, if_else, is_symbolic
 from .vehicle import no_reverse
@@ -76,6 +79,22 @@ class HumanPolicy:
     kind: PolicyKind
     v_ref_mps: float = 0.0
     xi_stop_m: float = 0.0
+
+
+def av_leads(xi_h_m: Scalar, xi_a_m: Scalar) -> Any:
+    """Whether the HV treats the AV as the vehicle ahead: ``xi_A >= xi_H``.
+
+    The one leader rule, used by the simulated HV (floats: a bool) and by the MPC's
+    prediction (CasADi symbols: a condition). Positions share the merged lane's
+    coordinate (each relative to its own conflict point), so an AV still on the ramp but
+    further along than the HV counts as ahead and the HV adapts to it, as the paper's
+    interaction-aware model assumes.
+
+    Args:
+        xi_h_m: HV position relative to its conflict point [m].
+        xi_a_m: AV position relative to its conflict point [m].
+    """
+    return xi_a_m >= xi_h_m
 
 
 def velocity_tracking(v_mps: Scalar, v_ref_mps: Scalar, params: DriverParams) -> Scalar:
@@ -144,7 +163,7 @@ def policy_acceleration(
         v_a_mps: AV speed [m/s].
         dt_s: step length the acceleration is held for [s].
         av_ahead: whether the AV is the vehicle ahead (``follow`` only): a bool in the
-            simulator, a bool or a CasADi condition (e.g. ``xi_a >= xi_h``) in the MPC.
+            simulator, a bool or a CasADi condition (:func:`av_leads`) in the MPC.
 
     Returns:
         Bounded acceleration [m/s^2].

@@ -16,9 +16,9 @@ every OCP solver expects: ``[W_0, X_1, W_1, X_2, ..., W_{N-1}, X_N]``):
   multiple-shooting rows ``X[k+1] - F(X[k], W[k]) = 0`` with
   :func:`~sumo_branch.models.vehicle.step`; the HV's input is ``policy_acceleration(...)``
   — ``pi_before`` where ``hv_before[k, j]``, else ``pi^j`` — the function the simulator
-  drives the HV with. ``follow`` reacts to the AV (``av_ahead = xi_a >= xi_h``) only in the
-  *ahead* order and only for the interaction-aware model; the courtesy braking bound is
-  inside the policy;
+  drives the HV with. ``follow`` reacts to the AV (``av_leads``: ``xi_a >= xi_h``, the
+  simulator's rule too) only in the *ahead* order and only for the interaction-aware
+  model; the courtesy braking bound is inside the policy;
 - at the intersection also ``hold`` (4 states): the anchor branch's AV and HV states at
   the branching step, a sample-and-hold ``hold[k+1] = hold[k] + e[k+1] s[k+1]`` with the
   one-hot ``branch_onehot`` parameter ``e``; ``P_cross`` is evaluated on ``hold[N]``.
@@ -69,7 +69,13 @@ from ...kinds.light import LIGHT_BRANCHES
 from ...kinds.safety import AHEAD, BEHIND, NO_ORDER
 from ...models.cost import CostWeights, stage_cost
 from ...models.decision import DecisionParams, p_cross_at
-from ...models.humans import DriverParams, HumanPolicy, PolicyKind, policy_acceleration
+from ...models.humans import (
+    DriverParams,
+    HumanPolicy,
+    PolicyKind,
+    av_leads,
+    policy_acceleration,
+)
 from ...models.vehicle import step
 from ...scenario import Scenario
 from .parameters import CycleParameters
@@ -583,7 +589,7 @@ class TreeProblem:
         spec = self.spec
         assert spec.driver is not None
         xh, vh, xa, va = state.xh[j], state.vh[j], state.xa[j], state.va[j]
-        av_ahead = xa >= xh if self.reacts(j) else False
+        av_ahead = av_leads(xh, xa) if self.reacts(j) else False
         u_before = policy_acceleration(self._policy_before, spec.driver, xh, vh, xa, va, spec.dt_s)
         u_after = policy_acceleration(
             self._policy_after[j], spec.driver, xh, vh, xa, va, spec.dt_s, av_ahead=av_ahead
