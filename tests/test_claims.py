@@ -176,3 +176,42 @@ def test_intersection_decision_model_makes_the_av_assertive() -> None:
     assert (p_stop[first:] >= p_stop[first] - 1e-4).all()
     for _, plan in model:
         assert sum(b.probability for b in plan.branches) == pytest.approx(1.0)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "known mismatch (issue 13, HV-HV following): the prediction's behind order holds "
+        "the HV's trajectory fixed (it never reacts to the AV there, which bounds and "
+        "pruning rely on), while the simulated HV follows the AV whenever xi_A >= xi_H "
+        "(models.humans.av_leads): alongside and braking to get behind, the AV is 0.06-0.53 m "
+        "ahead for 2.4 s and the fast HV brakes at -2.0..-2.8 m/s^2 where the branch "
+        "predicts +1.3..+2.5 (Contingency, cost 313 instead of 179 with the former rule)"
+    ),
+)
+def test_the_realised_branch_predicts_the_simulated_hv_input() -> None:
+    """Every cycle after the HV's decision: the realised branch's first predicted HV input
+    is the input the simulated HV applies from that state (the same policy, one leader
+    rule). Merge, Contingency MPC, the study episode merge_driver_types paper seed 2."""
+    scenario = load_scenario(
+        "merge", **{"ego.depart_speed_mps": 12.490172, "human.depart_speed_mps": 11.70919}
+    )
+    cycles: list[tuple[Observation, Plan]] = []
+    result = run_episode(
+        scenario,
+        make_planner("contingency", scenario),
+        seed=2,
+        on_plan=lambda observation, plan: cycles.append((observation, plan)),
+    )
+    applied = result.records.set_index(result.records.t_s.round(6))["human_u_mps2"]
+    realised = result.summary["hv_decision"]
+    wrong = []
+    for observation, plan in cycles:
+        if not observation.human_branched or plan.fallback:
+            continue
+        branch = next(b for b in plan.branches if b.policy == realised)
+        simulated = float(applied.loc[round(observation.t_s, 6)])
+        if abs(branch.hv.u_mps2[0] - simulated) > 1e-6:
+            wrong.append((round(observation.t_s, 1), branch.order, branch.hv.u_mps2[0], simulated))
+    print(wrong)
+    assert wrong == []
