@@ -1,11 +1,11 @@
 """The time budget of one planning cycle (``planner.deadline_ms``).
 
-The planner checks the budget between solves, and Ipopt after each of its iterations
-(:func:`.solver.set_wall_deadline`); an SQP solve that has started runs to its end
-(HPIPM's QPs ~1.6 ms each, up to ``SolverSettings.sqp_max_iter`` of them). Before a
-solve the planner also asks whether the last measured time of the same kind of solve
-still fits (:meth:`Budget.fits`). With an infinite budget no clock is read and nothing
-changes: the exhaustive search of the planner without a deadline, bit for bit.
+The planner checks the budget between solves, and every solve checks it after each of
+its iterations (:func:`.solver.set_wall_deadline`: an Ipopt iteration, or one SQP step,
+one HPIPM QP of ~2 ms). Before a solve the planner also asks whether the last measured
+time of the same kind of solve still fits (:meth:`Budget.fits`). With an infinite
+budget no clock is read and nothing changes: the exhaustive search of the planner
+without a deadline, bit for bit.
 """
 
 from __future__ import annotations

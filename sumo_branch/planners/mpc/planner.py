@@ -358,8 +358,10 @@ class TreeMpcPlanner:
             if entry.status.startswith(CUT):
                 budget.cut(orders)
                 # last cycle's best, whose SQP tries all failed before the deadline
-                # stopped its Ipopt attempt: SQP failed on it all the same
-                if entry.attempts > 0 and route is SolverRoute.SQP_THEN_IPOPT:
+                # stopped its Ipopt attempt: SQP failed on it all the same (not so when
+                # the deadline stopped an SQP try itself)
+                sqp_stopped = entry.status.startswith(f"{CUT}: deadline stopped sqp")
+                if entry.attempts > 0 and route is SolverRoute.SQP_THEN_IPOPT and not sqp_stopped:
                     unsolved.append(orders)
             elif not solved:
                 unsolved.append(orders)

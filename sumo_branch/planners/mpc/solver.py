@@ -20,11 +20,11 @@ below ~20 ms; FATROP (in CasADi's wheel) needs ~15 interior-point iterations of 
 where warm SQP needs one or two QPs; ``qrqp`` is a dense active-set method, 20 ms per QP
 here; function evaluation is under 10 % of a solve, so JIT compilation would not pay.
 
-An Ipopt solve also stops at the planning cycle's deadline (:func:`set_wall_deadline`):
-a callback after each of its iterations (~1.5 ms at the merge's size) ends it with
-``User_Requested_Stop`` once the monotonic clock passes the deadline, so a rescue cannot
-overrun the cycle's budget by more than one iteration. Without a deadline (``inf``) the
-callback answers "go on" and changes nothing.
+Every solve stops at the planning cycle's deadline (:func:`set_wall_deadline`): a callback
+after each Ipopt iteration (~1.5 ms at the merge's size) and after each SQP iteration
+(one QP, ~2 ms) ends it with ``User_Requested_Stop`` once the monotonic clock passes the
+deadline, so no solve overruns the cycle's budget by more than one iteration. Without a
+deadline (``inf``) the callback answers "go on" and changes nothing.
 
 The HPIPM QPs and the SQP steps stop at tolerances well below what the plan needs
 (first input 1e-3 m/s^2, cost 1e-4 relative; the benchmark checks both against a
@@ -268,8 +268,13 @@ def make_sqp(
     hessian: ca.Function,
     quick: bool = False,
 ) -> ca.Function:
-    """An SQP (HPIPM) ``nlpsol`` for a stage-structured NLP ``{x, p, f, g}``."""
-    options = settings.sqp_options(structure, hessian, quick)
+    """An SQP (HPIPM) ``nlpsol`` for a stage-structured NLP ``{x, p, f, g}`` (stopped at the
+    wall deadline, like Ipopt: ``sqpmethod`` asks the callback after each QP)."""
+    callback = _DeadlineCallback(
+        f"{name}_deadline", nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel()
+    )
+    _callbacks.append(callback)
+    options = {**settings.sqp_options(structure, hessian, quick), "iteration_callback": callback}
     return ca.nlpsol(name, "sqpmethod", nlp, options)
 
 
