@@ -9,6 +9,7 @@ solved (a first cycle stages its tries); a rescue share no rescue fits in leaves
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -18,8 +19,9 @@ from benchmarks.problems import Case, load_cases
 from sumo_branch.planners import make_planner
 from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
 from sumo_branch.planners.mpc.cycle import SolverRoute
+from sumo_branch.planners.mpc.deadline import Budget
 from sumo_branch.planners.mpc.problem import AHEAD
-from sumo_branch.planners.mpc.solver import IPOPT, STOPPED_STATUS, set_wall_deadline
+from sumo_branch.planners.mpc.solver import IPOPT, SQP, STOPPED_STATUS, set_wall_deadline
 from tests.plan_checks import check_plan
 
 #: A budget no solve fits in [ms].
@@ -168,6 +170,45 @@ def test_ipopt_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
     assert stopped.status == STOPPED_STATUS and not stopped.success
     assert stopped.iterations <= 1
     assert problem.solve(cycle.p, x0, IPOPT).status != STOPPED_STATUS
+
+
+def test_sqp_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
+    """An SQP solve stops at the wall deadline after its current QP, like Ipopt, and is
+    unaffected by a deadline that has not passed."""
+    case = cases["merge_keep"]
+    planner = _planner(case)
+    observation = case.observations[0]
+    cycle = planner._cycle(observation, planner._branching_estimate(observation))
+    orders = cycle.combinations[0]
+    problem = planner.problem(orders)
+    x0 = problem.rollout(planner.order_guess(orders, cycle.tree.k_known, AHEAD), cycle.p)
+    set_wall_deadline(0.0)  # long past
+    try:
+        stopped = problem.solve(cycle.p, x0, SQP)
+    finally:
+        set_wall_deadline(math.inf)
+    assert stopped.status == STOPPED_STATUS and not stopped.success
+    assert stopped.iterations <= 1
+    free = problem.solve(cycle.p, x0, SQP)
+    assert free.status != STOPPED_STATUS and free.success
+
+
+def test_the_rescue_share_counts_from_the_first_rescue(cases: dict[str, Case]) -> None:
+    """The expensive tries get ``rescue_share`` of the budget from the first of them on
+    (an SQP pass that already used more than the share leaves them their share), none
+    without a plan in hand or a budget, and every later try of the cycle the same end."""
+    planner = _planner(cases["merge_keep"])
+    share = planner.solver_settings.rescue_share
+    planner._budget = Budget(time.perf_counter() - 0.050, 100.0)  # 50 ms into a 100 ms cycle
+    planner._rescues_from_ms = None
+    assert planner._share_limit_ms(plan_in_hand=False) is None
+    first = planner._share_limit_ms(plan_in_hand=True)
+    assert first is not None
+    assert 50.0 + share * 100.0 <= first < 50.0 + share * 100.0 + 20.0
+    time.sleep(0.005)
+    assert planner._share_limit_ms(plan_in_hand=True) == first
+    planner._budget = Budget(time.perf_counter(), math.inf)
+    assert planner._share_limit_ms(plan_in_hand=True) is None
 
 
 def test_cli_deadline_option_sets_the_scenario_setting() -> None:

@@ -33,7 +33,8 @@ the best that passes the constraint check: a solved combination, last cycle's pl
 shifted (the *incumbent*, checked on this cycle's problem), else the fallback's
 comfortable braking, checked too. With a finite budget, once a plan is in hand the
 expensive tries (Ipopt rescues, a first cycle's long SQP) get
-``SolverSettings.rescue_share`` of it only, and a first cycle gives every contender its
+``SolverSettings.rescue_share`` of it only, counted from the first of them, and a first
+cycle gives every contender its
 short SQP tries before any gets the long one; otherwise the visiting order is the
 exhaustive search's, and ``deadline_ms = inf`` gives its plans bit for bit.
 
@@ -183,6 +184,7 @@ class TreeMpcPlanner:
         #: The cycle's time budget [ms] (``planner.deadline_ms``; ``inf``: exhaustive).
         self.deadline_ms: float = planner.budget_ms
         self._budget = Budget(time.perf_counter())
+        self._rescues_from_ms: float | None = None
         # the last measured time of a solve per (method, whole tree) [ms]
         self._solve_time_ms: dict[tuple[str, bool], float] = {}
         #: The tree and parameter values of the last cycle (for analysis and benchmarks).
@@ -214,6 +216,7 @@ class TreeMpcPlanner:
         start = time.perf_counter()
         self.last_cycle = None
         self._budget = Budget(start, self.deadline_ms)
+        self._rescues_from_ms = None
         if self._budget.finite:
             set_wall_deadline(start + self.deadline_ms * 1e-3)
         try:
@@ -421,17 +424,18 @@ class TreeMpcPlanner:
     ) -> tuple[Solved | None, bool]:
         """An expensive try after the SQP pass (the staged long SQP, an Ipopt rescue).
 
-        With a plan in hand it is an improvement, not a need: it starts only before
-        ``SolverSettings.rescue_share`` of the budget, and a rescuing Ipopt is stopped
-        there. Records both rounds in ``entries[orders]`` (the first's status kept under
-        ``cut:`` when the budget left no room for it) and any cut in the budget.
+        With a plan in hand it is an improvement, not a need: the cycle's expensive tries
+        share ``SolverSettings.rescue_share`` of the budget from the first of them on,
+        and are stopped at its end (SQP and Ipopt alike). Records both rounds in
+        ``entries[orders]`` (the first's status kept under ``cut:`` when the budget left
+        no room for it) and any cut in the budget.
 
         Returns:
             The cycle's best so far, and whether this try solved the combination.
         """
         budget = self._budget
         first = entries[orders]
-        limit = None if best is None else self.solver_settings.rescue_share * budget.budget_ms
+        limit = self._share_limit_ms(best is not None)
         method = IPOPT if route is SolverRoute.IPOPT else SQP
         if not budget.fits(self._expected_ms(method, cycle.tree.realised is None), limit):
             entries[orders] = replace(first, status=f"{CUT}: {first.status}")
@@ -452,6 +456,17 @@ class TreeMpcPlanner:
             budget.cut(orders)
         entries[orders] = first.then(later)
         return best, solved
+
+    def _share_limit_ms(self, plan_in_hand: bool) -> float | None:
+        """When the cycle's expensive tries must end [ms after the cycle's start]:
+        ``rescue_share`` of the budget after the first of them started (``None``: no
+        limit but the budget, without a plan in hand or without a budget)."""
+        budget = self._budget
+        if not plan_in_hand or not budget.finite:
+            return None
+        if self._rescues_from_ms is None:
+            self._rescues_from_ms = budget.elapsed_ms()
+        return self._rescues_from_ms + self.solver_settings.rescue_share * budget.budget_ms
 
     def _try(
         self,

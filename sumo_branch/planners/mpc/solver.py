@@ -88,13 +88,14 @@ class SolverSettings:
             solved combination the contenders always get the rescue.
         warm_start_duals: SQP from last cycle's solution starts from its multipliers too.
         rescue_share: with a finite deadline and a plan already in hand, the expensive
-            tries — the Ipopt rescues and a first cycle's long SQP pass — start only
-            before this fraction of the deadline, and a rescuing Ipopt is stopped there
-            (an SQP solve, once started, runs to its end): they are improvements, not
-            needs, and on the recorded merge problems the rescues that ran past it
-            failed (``Maximum_Iterations_Exceeded``) in the exhaustive search too.
-            Without a plan in hand they may use the whole budget. No effect with
-            ``deadline_ms = inf``.
+            tries — the Ipopt rescues and a first cycle's long SQP pass — get this
+            fraction of the deadline, counted from the first of them in the cycle (after
+            the SQP pass), and are stopped at its end: they are improvements, not needs,
+            and on the recorded merge problems the rescues that ran past it failed
+            (``Maximum_Iterations_Exceeded``) in the exhaustive search too. (Counted
+            from the cycle's start, the SQP pass of 31-39 ms left them nothing on the
+            merge study's hard cycles.) Without a plan in hand they may use the whole
+            budget. No effect with ``deadline_ms = inf``.
     """
 
     method: str = SQP
