@@ -154,7 +154,10 @@ def test_with_a_plan_in_hand_the_rescues_wait_for_their_share(cases: dict[str, C
     assert left > 0  # the recorded merge has rescues to leave (cycles 1-5)
 
 
-def test_ipopt_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
+@pytest.mark.parametrize("method", [IPOPT, SQP])
+def test_a_solve_stops_at_the_wall_deadline(cases: dict[str, Case], method: str) -> None:
+    """Ipopt and SQP stop at the wall deadline after their current iteration (an Ipopt
+    iteration, one QP), and run as usual under a deadline that has not passed."""
     case = cases["merge_keep"]
     planner = _planner(case)
     observation = case.observations[0]
@@ -164,33 +167,15 @@ def test_ipopt_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
     x0 = problem.rollout(planner.order_guess(orders, cycle.tree.k_known, AHEAD), cycle.p)
     set_wall_deadline(0.0)  # long past
     try:
-        stopped = problem.solve(cycle.p, x0, IPOPT)
+        stopped = problem.solve(cycle.p, x0, method)
     finally:
         set_wall_deadline(math.inf)
     assert stopped.status == STOPPED_STATUS and not stopped.success
     assert stopped.iterations <= 1
-    assert problem.solve(cycle.p, x0, IPOPT).status != STOPPED_STATUS
-
-
-def test_sqp_stops_at_the_wall_deadline(cases: dict[str, Case]) -> None:
-    """An SQP solve stops at the wall deadline after its current QP, like Ipopt, and is
-    unaffected by a deadline that has not passed."""
-    case = cases["merge_keep"]
-    planner = _planner(case)
-    observation = case.observations[0]
-    cycle = planner._cycle(observation, planner._branching_estimate(observation))
-    orders = cycle.combinations[0]
-    problem = planner.problem(orders)
-    x0 = problem.rollout(planner.order_guess(orders, cycle.tree.k_known, AHEAD), cycle.p)
-    set_wall_deadline(0.0)  # long past
-    try:
-        stopped = problem.solve(cycle.p, x0, SQP)
-    finally:
-        set_wall_deadline(math.inf)
-    assert stopped.status == STOPPED_STATUS and not stopped.success
-    assert stopped.iterations <= 1
-    free = problem.solve(cycle.p, x0, SQP)
-    assert free.status != STOPPED_STATUS and free.success
+    free = problem.solve(cycle.p, x0, method)
+    assert free.status != STOPPED_STATUS
+    if method == SQP:
+        assert free.success
 
 
 def test_the_rescue_share_counts_from_the_first_rescue(cases: dict[str, Case]) -> None:
