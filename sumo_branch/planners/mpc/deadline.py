@@ -18,6 +18,25 @@ from .problem import Orders
 
 #: ``status`` prefix of a combination the deadline left (partly) unsolved.
 CUT = "cut"
+#: What stopped a running solve, in its ``status`` (:func:`stopped_status`).
+DEADLINE_STOP = "deadline stopped"
+SHARE_STOP = "rescue share stopped"
+
+
+def stopped_status(method: str, iterations: int) -> str:
+    """``status`` of a solve the deadline stopped: ``cut: deadline stopped <method> after
+    <n> iterations`` (``rescue share stopped`` instead, where the share's end stopped it)."""
+    return f"{CUT}: {DEADLINE_STOP} {method} after {iterations} iterations"
+
+
+def stopped_method(status: str) -> str | None:
+    """The route a stopped solve ran (``sqp``, ``sqp_quick``, ``ipopt``), ``None`` if the
+    status is not a stopped solve's."""
+    for stop in (DEADLINE_STOP, SHARE_STOP):
+        prefix = f"{CUT}: {stop} "
+        if status.startswith(prefix):
+            return status[len(prefix) :].split(" ", 1)[0]
+    return None
 
 
 @dataclass

@@ -80,7 +80,7 @@ from ...tree import (
 from ..base import BranchPlan, Observation, Plan, Trajectory
 from .bounds import CombinationBounds
 from .cycle import NOT_SOLVED, CombinationRecord, Cycle, Solved, SolverRoute
-from .deadline import CUT, Budget
+from .deadline import CUT, DEADLINE_STOP, SHARE_STOP, Budget, stopped_method, stopped_status
 from .parameters import CycleParameters
 from .problem import (
     AHEAD,
@@ -170,7 +170,7 @@ class TreeMpcPlanner:
         self.kind = scenario.conflict_kind
         self._decides = self.kind.decision_model(scenario.settings.decision) is not None
         self._warm: dict[Orders, tuple[float, np.ndarray]] = {}
-        # the free inputs of an Ipopt solve the deadline stopped (finite budgets only)
+        # the free inputs of a solve the deadline stopped (finite budgets only)
         self._stopped: dict[Orders, tuple[float, np.ndarray]] = {}
         # the multipliers of each problem's last solution (key: orders, realised column)
         self._duals: dict[tuple[Orders, int | None], tuple[ca.DM, ca.DM]] = {}
@@ -363,7 +363,7 @@ class TreeMpcPlanner:
                 # last cycle's best, whose SQP tries all failed before the deadline
                 # stopped its Ipopt attempt: SQP failed on it all the same (not so when
                 # the deadline stopped an SQP try itself)
-                sqp_stopped = entry.status.startswith(f"{CUT}: deadline stopped sqp")
+                sqp_stopped = stopped_method(entry.status) in (SQP, SQP_QUICK)
                 if entry.attempts > 0 and route is SolverRoute.SQP_THEN_IPOPT and not sqp_stopped:
                     unsolved.append(orders)
             elif not solved:
@@ -450,8 +450,8 @@ class TreeMpcPlanner:
         if later.status.startswith(CUT):
             if later.status == f"{CUT}: deadline":  # no room left for it after all
                 later = replace(later, status=f"{CUT}: {first.status}")
-            elif limit is not None:  # Ipopt stopped at the share
-                stopped = later.status.replace("deadline stopped", "rescue share stopped")
+            elif limit is not None:  # stopped at the share
+                stopped = later.status.replace(DEADLINE_STOP, SHARE_STOP)
                 later = replace(later, status=stopped)
             budget.cut(orders)
         entries[orders] = first.then(later)
@@ -548,10 +548,10 @@ class TreeMpcPlanner:
             attempts += 1
             iterations += result.iterations
             elapsed += result.solve_ms
-            if result.status == STOPPED_STATUS:  # the deadline stopped Ipopt
+            if result.status == STOPPED_STATUS:  # the deadline stopped the solve
                 if column is None and np.all(np.isfinite(result.x)):
                     self._stopped[orders] = (observation.t_s, problem.free_inputs(result.x))
-                status = f"{CUT}: deadline stopped {method} after {result.iterations} iterations"
+                status = stopped_status(method, result.iterations)
                 entry = CombinationRecord(
                     orders, status, None, iterations, attempts, elapsed, NOT_SOLVED
                 )
@@ -722,7 +722,7 @@ class TreeMpcPlanner:
                 warm = np.minimum(warm + WARM_NUDGE_MPS2, self.spec.accel_max_mps2)
             yield warm
         else:
-            # an Ipopt solve the deadline stopped last cycle goes on from where it was
+            # a solve the deadline stopped last cycle goes on from where it was
             # (anytime across cycles; only with a finite budget)
             stopped = self._shifted(self._stopped.get(orders), t_s)
             if stopped is not None:
