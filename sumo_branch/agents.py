@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from .kinds.merge import pick_by_probability
 from .models.humans import HumanPolicy, PolicyKind, av_leads, policy_acceleration
-from .scenario import Scenario
+from .scenario import HumanVehicle, Scenario
 
 __all__ = ["BranchEvent", "HumanAgent", "TrafficLightAgent", "pick_by_probability"]
 
@@ -48,16 +48,18 @@ class HumanAgent:
     predicts with).
     """
 
-    def __init__(self, scenario: Scenario, u_decision: float) -> None:
-        human = scenario.settings.human
-        if human is None or scenario.human_conflict is None:
+    def __init__(
+        self, scenario: Scenario, u_decision: float, human: HumanVehicle | None = None
+    ) -> None:
+        if not scenario.humans:
             raise ValueError(f"scenario {scenario.name} has no human vehicle")
+        self.human = scenario.humans[0] if human is None else human
         self.scenario = scenario
         self.kind = scenario.conflict_kind
         self.u_decision = u_decision
-        self.params = human.driver.params()
-        self.xi_br_m = human.s_br_m - scenario.human_conflict.s_conflict_m
-        self.policy: HumanPolicy = scenario.human_policy_before  # type: ignore[assignment]
+        self.params = self.human.settings.driver.params()
+        self.xi_br_m = self.human.xi_branch_m
+        self.policy: HumanPolicy = self.human.policy_before
         self.event: BranchEvent | None = None
         self._resumed = False
 
@@ -68,20 +70,29 @@ class HumanAgent:
         ``None`` at the intersection, where the decision also depends on the AV's state
         at ``s_br``. Only the Prescient planner is shown this (``Observation.oracle_branch``).
         """
-        return self.kind.predetermined_branch(self.scenario.settings.decision, self.u_decision)
+        return self.kind.predetermined_branch(self.human.decision, self.u_decision)
 
     def _decide(self, t_s: float, xi_h: float, v_h: float, xi_a: float, v_a: float) -> None:
-        policies = {p.name: p for p in self.scenario.human_policies}
-        name, probability = self.kind.decide(self.scenario, self.u_decision, (xi_h, v_h, xi_a, v_a))
+        policies = {p.name: p for p in self.human.policies}
+        name, probability = self.kind.decide(
+            self.scenario, self.u_decision, (xi_h, v_h, xi_a, v_a), self.human
+        )
         self.event = BranchEvent(t_s, name, probability)
         self.policy = policies[name]
 
     def crossing_probability(self, xi_h: float, v_h: float, xi_a: float, v_a: float) -> float:
         """``P_cross`` on the given states; 1 once the AV has left the conflict zone."""
-        return self.kind.crossing_probability(self.scenario, xi_h, v_h, xi_a, v_a)
+        return self.kind.crossing_probability(self.scenario, xi_h, v_h, xi_a, v_a, self.human)
 
     def acceleration(
-        self, t_s: float, xi_h: float, v_h: float, xi_a: float | None, v_a: float, dt_s: float
+        self,
+        t_s: float,
+        xi_h: float,
+        v_h: float,
+        xi_a: float | None,
+        v_a: float,
+        dt_s: float,
+        hv_ahead: tuple[float, float] | None = None,
     ) -> float:
         """The HV's acceleration for the next step [m/s^2].
 
@@ -89,27 +100,37 @@ class HumanAgent:
             t_s: time [s].
             xi_h: HV position relative to its conflict point [m].
             v_h: HV speed [m/s].
-            xi_a: AV position relative to its conflict point [m] (``None``: AV gone).
+            xi_a: AV position relative to the same conflict point [m] (``None``: AV gone).
             v_a: AV speed [m/s].
             dt_s: step length [s].
+            hv_ahead: position [m] and speed [m/s] of the HV directly ahead on its lane
+                (``None``: none; see :func:`~sumo_branch.models.humans.policy_acceleration`).
         """
         av_xi = float("inf") if xi_a is None else xi_a
         if self.event is None and xi_h >= self.xi_br_m:
             self._decide(t_s, xi_h, v_h, av_xi, v_a)
         if self.policy.kind is PolicyKind.STOP and not self._resumed and self._av_cleared(av_xi):
-            resumed = self.kind.resumed_policy(self.scenario.settings.decision)
+            resumed = self.kind.resumed_policy(self.human.decision)
             if resumed is not None:
                 self.policy = resumed
             self._resumed = True
         av_ahead = xi_a is not None and bool(av_leads(xi_h, av_xi))
         return float(
             policy_acceleration(
-                self.policy, self.params, xi_h, v_h, av_xi, v_a, dt_s, av_ahead=av_ahead
+                self.policy,
+                self.params,
+                xi_h,
+                v_h,
+                av_xi,
+                v_a,
+                dt_s,
+                av_ahead=av_ahead,
+                hv_ahead=hv_ahead,
             )
         )
 
     def _av_cleared(self, xi_a: float) -> bool:
-        zone = self.scenario.ego_conflict.zone_length_m
+        zone = self.human.ego_conflict.zone_length_m
         return xi_a - self.scenario.settings.ego.length_m > zone
 
 

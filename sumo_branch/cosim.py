@@ -26,11 +26,11 @@ from .metrics import crossed_on_red, first_time_reaching, percentiles_ms
 from .models.cost import stage_cost
 from .models.vehicle import no_reverse
 from .plan_record import plans_header, write_plans
-from .planners.base import Observation, Plan, Planner, VehicleState
+from .planners.base import HumanObservation, Observation, Plan, Planner, VehicleState
 from .planners.registry import make_planner
-from .scenario import Scenario
+from .scenario import HumanVehicle, Scenario
 from .sumo.geometry import route_path
-from .sumo.routes import EGO_ID, HUMAN_ID, ControlledVehicle, write_route_file
+from .sumo.routes import EGO_ID, ControlledVehicle, write_route_file
 from .sumo.session import SumoRun, SumoSession
 
 
@@ -70,20 +70,25 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
             lane(ego.route),
         )
     ]
-    human = scenario.settings.human
-    if human is not None and scenario.human_conflict is not None:
+    for human in scenario.humans:
         vehicles.append(
             ControlledVehicle(
-                HUMAN_ID,
-                tuple(human.route),
-                human.depart_pos_m,
-                human.depart_speed_mps,
-                human.length_m,
-                "220,30,30",
-                lane(human.route),
+                human.vehicle_id,
+                tuple(human.settings.route),
+                human.settings.depart_pos_m,
+                human.settings.depart_speed_mps,
+                human.settings.length_m,
+                _HUMAN_COLORS[human.index % len(_HUMAN_COLORS)],
+                lane(human.settings.route),
             )
         )
     return vehicles
+
+
+#: SUMO colours of the HVs, in order (the first one's red as ever).
+_HUMAN_COLORS = ("220,30,30", "230,120,20", "200,40,160", "150,30,30", "240,80,80")
+#: Second word of the seed of HV ``i >= 1``'s decision draw, ``[seed, stream, i]``.
+DECISION_STREAM = 2
 
 
 def decision_draw(seed: int) -> float:
@@ -100,6 +105,23 @@ def decision_draw(seed: int) -> float:
         The draw ``u`` [-], ``0 <= u < 1``.
     """
     return float(np.random.default_rng(seed).random())
+
+
+def decision_draws(seed: int, n_humans: int) -> list[float]:
+    """One decision draw per HV: the first is :func:`decision_draw` (so a one-HV episode
+    is what it always was), HV ``i >= 1`` draws from ``default_rng([seed, 2, i])``.
+
+    Args:
+        seed: the episode's seed.
+        n_humans: how many deciding HVs.
+
+    Returns:
+        ``n_humans`` uniform numbers in ``[0, 1)`` (at least one: the light draws too).
+    """
+    draws = [decision_draw(seed)]
+    for i in range(1, n_humans):
+        draws.append(float(np.random.default_rng([seed, DECISION_STREAM, i]).random()))
+    return draws
 
 
 def run_episode(
@@ -141,7 +163,7 @@ def run_episode(
     seed = settings.seed if seed is None else seed
     if planner is None:
         planner = make_planner(settings.planner.name, scenario)
-    u_decision = decision_draw(seed)
+    u_decisions = decision_draws(seed, scenario.n_humans)
     prefix = output_prefix(scenario, planner.name, seed)
     with tempfile.TemporaryDirectory(prefix="sumo_branch_") as scratch:
         work_dir = Path(scratch)
@@ -163,7 +185,7 @@ def run_episode(
                 *sumo_args,
             ),
         )
-        loop = _Loop(scenario, planner, u_decision, _shown(viewer, on_plan))
+        loop = _Loop(scenario, planner, u_decisions, _shown(viewer, on_plan))
         with SumoSession(run) as sim:
             if viewer is not None:
                 viewer.attach(sim)
@@ -245,7 +267,7 @@ class _Loop:
         self,
         scenario: Scenario,
         planner: Planner,
-        u_decision: float,
+        u_decisions: Sequence[float],
         on_plan: Callable[[Observation, Plan], None] | None,
     ) -> None:
         self.scenario = scenario
@@ -254,10 +276,15 @@ class _Loop:
         settings = scenario.settings
         self.dt = settings.step_s
         self.ego = settings.ego
-        self.human_agent = HumanAgent(scenario, u_decision) if scenario.human_conflict else None
+        self.humans = scenario.humans
+        self.agents = [
+            HumanAgent(scenario, u, human)
+            for human, u in zip(scenario.humans, u_decisions, strict=False)
+        ]
+        self.human_agent = self.agents[0] if self.agents else None
         self.kind = scenario.conflict_kind
-        self.light = self.kind.light_agent(scenario, u_decision)
-        self.geometry = PairGeometry.from_scenario(scenario)
+        self.light = self.kind.light_agent(scenario, u_decisions[0])
+        self.geometries = [_pair_geometry(scenario, human) for human in scenario.humans]
         self.reveal_after_s = self.kind.reveal_after_s(settings.decision)
         self.records: list[dict[str, Any]] = []
         self.plans: list[tuple[float, Plan]] = []
@@ -273,7 +300,7 @@ class _Loop:
     # -- the loop ---------------------------------------------------------------------
     def run(self, sim: SumoSession, duration_s: float) -> None:
         sim.step()  # inserts the vehicles (departing at 0 s)
-        controlled = [EGO_ID] + ([HUMAN_ID] if self.human_agent else [])
+        controlled = [EGO_ID] + [human.vehicle_id for human in self.humans]
         present = set(sim.vehicle_ids())
         for vehicle_id in controlled:
             if vehicle_id not in present:
@@ -288,21 +315,15 @@ class _Loop:
         u_ego = 0.0
         u_prev = 0.0
         ego_depart = self.ego.depart_pos_m
-        human = self.scenario.settings.human
         for k in range(n_steps):
             t = k * self.dt
             ego_state = sim.odometer(EGO_ID)
             if ego_state is None:
                 break  # the AV reached the end of its route
-            xi_a = ego_depart + ego_state[0] - self.scenario.ego_conflict.s_conflict_m
+            s_a = ego_depart + ego_state[0]
+            xi_a = s_a - self.scenario.ego_conflict.s_conflict_m
             v_a = ego_state[1]
-            human_state = sim.odometer(HUMAN_ID) if self.human_agent else None
-            xi_h = v_h = None
-            if human_state is not None and human is not None:
-                xi_h = (
-                    human.depart_pos_m + human_state[0] - self.scenario.human_conflict.s_conflict_m
-                )  # type: ignore[union-attr]
-                v_h = human_state[1]
+            states = [self._human_state(sim, human) for human in self.humans]
             red = None
             if self.light is not None:
                 red = self.light.update(t, xi_a)
@@ -310,12 +331,20 @@ class _Loop:
                 if wanted != light_state:
                     sim.set_light(tls_id, wanted * sim.light_links(tls_id))  # type: ignore[arg-type]
                     light_state = wanted
-            u_h = None
-            if self.human_agent is not None and xi_h is not None:
-                u_h = self.human_agent.acceleration(t, xi_h, v_h, xi_a, v_a, self.dt)  # type: ignore[arg-type]
+            inputs: list[float | None] = []
+            for i, (human, agent) in enumerate(zip(self.humans, self.agents, strict=True)):
+                state = states[i]
+                if state is None:
+                    inputs.append(None)
+                    continue
+                xi_a_own = s_a - human.ego_conflict.s_conflict_m
+                ahead = self._hv_ahead(i, states)
+                inputs.append(
+                    agent.acceleration(t, state[0], state[1], xi_a_own, v_a, self.dt, ahead)
+                )
             plan: Plan | None = None
             if k % steps_per_plan == 0:
-                observation = self._observe(t, xi_a, v_a, xi_h, v_h, u_prev)
+                observation = self._observe(t, s_a, xi_a, v_a, states, u_prev)
                 plan = self.planner.plan(observation)
                 self._account(t, observation, plan)
                 u_ego = float(plan.u0_mps2)
@@ -334,12 +363,11 @@ class _Loop:
                     self.dt,
                 )
             )
-            self._record(
-                t, ego_depart + ego_state[0], xi_a, v_a, u_applied, xi_h, v_h, u_h, red, plan
-            )
+            self._record(t, s_a, xi_a, v_a, u_applied, states, inputs, red, plan)
             sim.set_speed(EGO_ID, v_a + u_applied * self.dt)
-            if u_h is not None:
-                sim.set_speed(HUMAN_ID, v_h + u_h * self.dt)  # type: ignore[operator]
+            for human, state, u_h in zip(self.humans, states, inputs, strict=True):
+                if state is not None and u_h is not None:
+                    sim.set_speed(human.vehicle_id, state[1] + u_h * self.dt)
             u_prev = u_applied
             sim.step()
             self.sumo_collisions.update(sim.colliding_vehicles())
@@ -349,28 +377,60 @@ class _Loop:
                     xi_after = ego_depart + after[0] - self.scenario.ego_conflict.s_conflict_m
                     self.red_light_violation |= crossed_on_red(xi_a, xi_after, red)
 
+    @staticmethod
+    def _human_state(sim: SumoSession, human: HumanVehicle) -> tuple[float, float] | None:
+        """The HV's ``(xi [m], v [m/s])`` relative to its conflict point (``None``: gone)."""
+        odometer = sim.odometer(human.vehicle_id)
+        if odometer is None:
+            return None
+        xi = human.settings.depart_pos_m + odometer[0] - human.conflict.s_conflict_m
+        return xi, odometer[1]
+
+    def _hv_ahead(
+        self, i: int, states: Sequence[tuple[float, float] | None]
+    ) -> tuple[float, float] | None:
+        """The state of the HV directly ahead of HV ``i`` on its lane (``None``: none)."""
+        j = self._index_ahead(i, states)
+        return None if j is None else states[j]
+
+    def _index_ahead(self, i: int, states: Sequence[tuple[float, float] | None]) -> int | None:
+        """The HV directly ahead of HV ``i`` on its lane: the nearest one further along."""
+        own = states[i]
+        if own is None:
+            return None
+        best: int | None = None
+        for j, other in enumerate(self.humans):
+            state = states[j]
+            if j == i or state is None or other.lane_key != self.humans[i].lane_key:
+                continue
+            if state[0] > own[0] and (best is None or state[0] < states[best][0]):  # type: ignore[index]
+                best = j
+        return best
+
     def _observe(
         self,
         t: float,
+        s_a: float,
         xi_a: float,
         v_a: float,
-        xi_h: float | None,
-        v_h: float | None,
+        states: Sequence[tuple[float, float] | None],
         u_prev: float,
     ) -> Observation:
-        human_state = None if xi_h is None else VehicleState(xi_h, v_h)  # type: ignore[arg-type]
+        humans = tuple(
+            self._observe_human(t, s_a, human, agent, state)
+            for human, agent, state in zip(self.humans, self.agents, states, strict=True)
+        )
         branched = False
         t_branch = None
         branch = None
         oracle = None
         light_red = None
-        if self.human_agent is not None:
-            event = self.human_agent.event
-            if event is not None:
-                branched, t_branch = True, event.t_s
-                if t >= event.t_s + self.reveal_after_s - 1e-9:
-                    branch = event.policy
-            oracle = self.human_agent.predetermined_policy
+        human_state = None
+        if humans:
+            first = humans[0]
+            human_state = first.state
+            branched, t_branch, branch = first.branched, first.t_branch_s, first.branch
+            oracle = first.oracle_branch
         if self.light is not None:
             oracle = self.light.truth
             if self.light.event is not None:
@@ -386,6 +446,30 @@ class _Loop:
             branch=branch,
             light_red=light_red,
             oracle_branch=oracle,
+            humans=humans,
+        )
+
+    def _observe_human(
+        self,
+        t: float,
+        s_a: float,
+        human: HumanVehicle,
+        agent: HumanAgent,
+        state: tuple[float, float] | None,
+    ) -> HumanObservation:
+        event = agent.event
+        branched = event is not None
+        branch = None
+        if event is not None and t >= event.t_s + self.reveal_after_s - 1e-9:
+            branch = event.policy
+        return HumanObservation(
+            vehicle_id=human.vehicle_id,
+            state=None if state is None else VehicleState(state[0], state[1]),
+            ego_xi_m=s_a - human.ego_conflict.s_conflict_m,
+            branched=branched,
+            t_branch_s=None if event is None else event.t_s,
+            branch=branch,
+            oracle_branch=agent.predetermined_policy,
         )
 
     def _account(self, t: float, observation: Observation, plan: Plan) -> None:
@@ -407,34 +491,64 @@ class _Loop:
         xi_a: float,
         v_a: float,
         u_a: float,
-        xi_h: float | None,
-        v_h: float | None,
-        u_h: float | None,
+        states: Sequence[tuple[float, float] | None],
+        inputs: Sequence[float | None],
         red: bool | None,
         plan: Plan | None,
     ) -> None:
-        gap = self._gap(xi_a, xi_h)
+        first = states[0] if states else None
+        u_first = inputs[0] if inputs else None
+        gaps = [
+            self._gap(s_a - human.ego_conflict.s_conflict_m, state, geometry)
+            for human, state, geometry in zip(self.humans, states, self.geometries, strict=True)
+        ]
+        known = [g for g in gaps if g is not None]
         row: dict[str, Any] = {
             "t_s": t,
             "ego_s_m": s_a,
             "ego_xi_m": xi_a,
             "ego_v_mps": v_a,
             "ego_u_mps2": u_a,
-            "human_xi_m": math.nan if xi_h is None else xi_h,
-            "human_v_mps": math.nan if v_h is None else v_h,
-            "human_u_mps2": math.nan if u_h is None else u_h,
+            "human_xi_m": math.nan if first is None else first[0],
+            "human_v_mps": math.nan if first is None else first[1],
+            "human_u_mps2": math.nan if u_first is None else u_first,
             "human_policy": self.human_agent.policy.name if self.human_agent else "",
             "light_red": red,
-            "gap_m": math.nan if gap is None else gap,
+            "gap_m": min(known) if known else math.nan,
             "plan_status": "" if plan is None else plan.status,
             "solve_ms": math.nan if plan is None else plan.solve_ms,
         }
+        if len(self.humans) > 1:  # the others' columns, and the gaps between HVs
+            for i, human in enumerate(self.humans[1:], start=1):
+                state, u_h = states[i], inputs[i]
+                prefix = human.vehicle_id
+                row[f"{prefix}_xi_m"] = math.nan if state is None else state[0]
+                row[f"{prefix}_v_mps"] = math.nan if state is None else state[1]
+                row[f"{prefix}_u_mps2"] = math.nan if u_h is None else u_h
+                row[f"{prefix}_policy"] = self.agents[i].policy.name
+            for i, gap in enumerate(gaps):
+                row[f"gap_{self.humans[i].vehicle_id}_m"] = math.nan if gap is None else gap
+            row["hv_gap_m"] = self._hv_gap(states)
         self.records.append(row)
 
-    def _gap(self, xi_a: float, xi_h: float | None) -> float | None:
-        if xi_h is None or self.human_agent is None:
+    def _gap(
+        self, xi_a: float, state: tuple[float, float] | None, geometry: PairGeometry
+    ) -> float | None:
+        if state is None:
             return None
-        return self.kind.gap_m(self.geometry, xi_a, xi_h)
+        return self.kind.gap_m(geometry, xi_a, state[0])
+
+    def _hv_gap(self, states: Sequence[tuple[float, float] | None]) -> float:
+        """The smallest bumper gap between consecutive HVs on one lane [m] (< 0: a collision)."""
+        smallest = math.inf
+        for i, own in enumerate(states):
+            j = self._index_ahead(i, states)
+            if j is None or own is None:
+                continue
+            ahead = states[j]
+            assert ahead is not None
+            smallest = min(smallest, ahead[0] - self.humans[j].settings.length_m - own[0])
+        return smallest if math.isfinite(smallest) else math.nan
 
     # -- the summary ------------------------------------------------------------------
     def summary(self, seed: int) -> dict[str, Any]:
@@ -456,6 +570,20 @@ class _Loop:
         if self.light is not None:
             decision = self.light.truth
         own_collision = min_gap is not None and min_gap < 0.0
+        several: dict[str, Any] = {}
+        if len(self.humans) > 1:
+            hv_gaps = np.array([r["hv_gap_m"] for r in self.records], dtype=float)
+            finite_hv = hv_gaps[np.isfinite(hv_gaps)]
+            min_hv_gap = float(finite_hv.min()) if finite_hv.size else None
+            own_collision |= min_hv_gap is not None and min_hv_gap < 0.0
+            several = {
+                # per HV id: its decision (``None``: it did not reach its s_br)
+                "hv_decisions": {
+                    h.vehicle_id: None if a.event is None else a.event.policy
+                    for h, a in zip(self.humans, self.agents, strict=True)
+                },
+                "min_hv_gap_m": min_hv_gap,
+            }
         return {
             "scenario": self.scenario.name,
             "planner": self.planner.name,
@@ -479,4 +607,17 @@ class _Loop:
             # cycles the planner's deadline cut (``planner.deadline_ms``; 0 with inf)
             "deadline_cuts": self.deadline_cuts,
             "duration_s": float(t[-1] + self.scenario.settings.step_s) if len(t) else 0.0,
+            **several,
         }
+
+
+def _pair_geometry(scenario: Scenario, human: HumanVehicle) -> PairGeometry:
+    """The safety rule's constants of the AV and one HV (what the gap metric uses)."""
+    settings = scenario.settings
+    return PairGeometry(
+        ego_length_m=settings.ego.length_m,
+        ego_zone_m=human.ego_conflict.zone_length_m,
+        human_length_m=human.settings.length_m,
+        human_zone_m=human.conflict.zone_length_m,
+        d_safe_m=settings.planner.d_safe_m,
+    )

@@ -25,7 +25,7 @@ from typing import Annotated, Any, Union
 
 import numpy as np
 import tomllib
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from .kinds import ConflictKind, RouteConflict, conflict_kind, decision_schemas, kind_names
 from .kinds.crossing import CrossingDecision
@@ -105,10 +105,19 @@ class DriverSettings(_Settings):
         return DriverParams(**self.model_dump())
 
 
+#: The decision of a scenario file: one of the registered conflict kinds' schemas,
+#: told apart by its ``kind`` tag.
+Decision = Annotated[Union[decision_schemas()], Field(discriminator="kind")]  # noqa: UP007
+
+#: The SUMO id of the first HV; the others default to ``human_2``, ``human_3`` ...
+FIRST_HUMAN_ID = "human"
+
+
 class HumanSettings(_Settings):
-    """The interacting human-driven vehicle (HV).
+    """One interacting human-driven vehicle (HV): ``[human]``, or an entry of ``[[humans]]``.
 
     Attributes:
+        id: its SUMO vehicle id (default ``human`` for the first, ``human_<n>`` after).
         route: SUMO edge ids of its route.
         depart_pos_m: initial position on the first edge [m].
         depart_speed_mps: initial speed [m/s].
@@ -117,8 +126,11 @@ class HumanSettings(_Settings):
             between the departure and the conflict point.
         v_ref_before_mps: reference speed of ``pi_before`` (velocity tracking) [m/s].
         driver: gains and limits.
+        decision: this HV's decision, of the scenario's kind (default: the scenario's
+            ``[decision]``).
     """
 
+    id: str | None = Field(default=None, min_length=1)
     route: list[str] = Field(min_length=1)
     depart_pos_m: NonNegativeFloat
     depart_speed_mps: NonNegativeFloat
@@ -126,11 +138,8 @@ class HumanSettings(_Settings):
     s_br_m: NonNegativeFloat
     v_ref_before_mps: PositiveFloat
     driver: DriverSettings = Field(default_factory=DriverSettings)
+    decision: Decision | None = None
 
-
-#: The decision of a scenario file: one of the registered conflict kinds' schemas,
-#: told apart by its ``kind`` tag.
-Decision = Annotated[Union[decision_schemas()], Field(discriminator="kind")]  # noqa: UP007
 
 __all__ = [
     "CrossingDecision",
@@ -181,6 +190,8 @@ class PlannerSettings(_Settings):
             search; ``None``: half the planning period (100 ms at 0.2 s). The shipped
             scenarios set ``inf`` so that their episodes do not depend on the host's
             speed.
+        max_scenarios: with several HVs, the tree keeps at most this many joint
+            scenarios (the most probable; see :mod:`sumo_branch.joint_tree`).
     """
 
     name: str = "idm"
@@ -194,6 +205,7 @@ class PlannerSettings(_Settings):
     fixed_probabilities: bool = False
     weights: WeightSettings = Field(default_factory=WeightSettings)
     deadline_ms: PositiveFloat | None = None
+    max_scenarios: Annotated[int, Field(ge=1, le=64)] = 8
 
     @property
     def budget_ms(self) -> float:
@@ -228,16 +240,107 @@ class ScenarioFile(_Settings):
     goal_after_conflict_m: NonNegativeFloat = 30.0
     sumo: SumoSettings = Field(default_factory=SumoSettings)
     ego: EgoSettings
-    human: HumanSettings | None = None
+    humans: list[HumanSettings] = Field(default_factory=list)
     decision: Decision
     planner: PlannerSettings = Field(default_factory=PlannerSettings)
     initial: dict[str, tuple[float, float]] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _single_human(cls, data: Any) -> Any:
+        """``[human]`` is the list of one ``[[humans]]``; with both, ``human`` sets keys of
+        the first entry (so ``human.depart_pos_m`` is an alias of ``humans.0.depart_pos_m``
+        in overrides, ``[initial]`` and study grids)."""
+        if not isinstance(data, Mapping) or "human" not in data:
+            return data
+        data = dict(data)
+        single = data.pop("human")
+        humans = data.get("humans")
+        if not humans:
+            data["humans"] = [] if single is None else [single]
+        elif isinstance(single, Mapping) and isinstance(humans, list):
+            first = humans[0]
+            merged = _deep_merge(dict(first), single) if isinstance(first, Mapping) else single
+            data["humans"] = [merged, *humans[1:]]
+        return data
 
     @field_validator("initial", mode="before")
     @classmethod
     def _flatten_initial(cls, value: Any) -> Any:
         """``[initial.ego] depart_speed_mps = [..]`` and ``"ego.depart_speed_mps" = [..]``."""
         return flatten_ranges(value) if isinstance(value, Mapping) else value
+
+    @model_validator(mode="after")
+    def _check_humans(self) -> ScenarioFile:
+        ids = self.human_ids()
+        for index, vehicle_id in enumerate(ids):
+            if vehicle_id == "ego" or vehicle_id in ids[:index]:
+                raise ValueError(f"humans[{index}].id: '{vehicle_id}' is taken (ids must differ)")
+        for index, human in enumerate(self.humans):
+            if human.decision is not None and human.decision.kind != self.decision.kind:
+                raise ValueError(
+                    f"humans[{index}].decision: kind '{human.decision.kind}' differs from the "
+                    f"scenario's '{self.decision.kind}' (one conflict kind per scenario)"
+                )
+        return self
+
+    @property
+    def human(self) -> HumanSettings | None:
+        """The first HV (``None`` without HV): the one of a ``[human]`` scenario."""
+        return self.humans[0] if self.humans else None
+
+    def human_ids(self) -> list[str]:
+        """The HVs' SUMO ids, in file order."""
+        return [
+            h.id or (FIRST_HUMAN_ID if i == 0 else f"{FIRST_HUMAN_ID}_{i + 1}")
+            for i, h in enumerate(self.humans)
+        ]
+
+
+@dataclass(frozen=True)
+class HumanVehicle:
+    """One interacting HV of a loaded scenario: its settings and its conflict with the AV.
+
+    Positions of this HV are ``xi = s - conflict.s_conflict_m`` along its route; the AV's
+    position *relative to this HV's conflict* is ``s_A - ego_conflict.s_conflict_m`` (the
+    same number for every HV at one merge point; at a crossing with traffic from two sides
+    each side's zone lies elsewhere on the AV's route).
+
+    Attributes:
+        index: its place in the file's ``[[humans]]`` (0 for ``[human]``).
+        vehicle_id: its SUMO id.
+        field: how messages name it (``human`` or ``humans[i]``).
+        settings: its settings.
+        conflict: the conflict along its route.
+        ego_conflict: the same conflict along the AV's route.
+        decision: its decision settings (its own or the scenario's).
+        policies: its policies after ``s_br`` (its tree's children).
+    """
+
+    index: int
+    vehicle_id: str
+    field: str
+    settings: HumanSettings
+    conflict: RouteConflict
+    ego_conflict: RouteConflict
+    decision: Any
+    policies: tuple[HumanPolicy, ...]
+
+    @property
+    def policy_before(self) -> HumanPolicy:
+        """``pi_before``: velocity tracking at its initial reference speed."""
+        return HumanPolicy("before", PolicyKind.TRACK, self.settings.v_ref_before_mps)
+
+    @property
+    def xi_branch_m(self) -> float:
+        """Its branching point relative to its conflict point, ``s_br - s_conflict`` [m]."""
+        return self.settings.s_br_m - self.conflict.s_conflict_m
+
+    @property
+    def lane_key(self) -> tuple[str, ...]:
+        """HVs with the same key drive one lane in one coordinate and keep their order
+        (today: the same route)."""
+        return tuple(self.settings.route)
 
 
 @dataclass(frozen=True)
@@ -248,8 +351,8 @@ class Scenario:
         file: the scenario file it came from.
         settings: the validated settings.
         network_file: absolute path of the ``.net.xml``.
-        ego_conflict: conflict geometry along the AV's route.
-        human_conflict: conflict geometry along the HV's route (``None`` without HV).
+        ego_conflict: conflict geometry along the AV's route (with the first HV).
+        humans: the interacting HVs, in file order (empty without HV).
         additional_routes: absolute paths of extra route files.
     """
 
@@ -257,8 +360,18 @@ class Scenario:
     settings: ScenarioFile
     network_file: Path
     ego_conflict: RouteConflict
-    human_conflict: RouteConflict | None
+    humans: tuple[HumanVehicle, ...]
     additional_routes: tuple[Path, ...]
+
+    @property
+    def human_conflict(self) -> RouteConflict | None:
+        """The first HV's conflict along its route (``None`` without HV)."""
+        return self.humans[0].conflict if self.humans else None
+
+    @property
+    def n_humans(self) -> int:
+        """How many interacting HVs."""
+        return len(self.humans)
 
     @property
     def name(self) -> str:
@@ -287,15 +400,15 @@ class Scenario:
 
     @cached_property
     def human_policies(self) -> tuple[HumanPolicy, ...]:
-        """The HV's possible policies after ``s_br`` (the tree's child branches)."""
-        return self.conflict_kind.human_policies(self.settings.decision)
+        """The first HV's possible policies after ``s_br`` (the tree's child branches)."""
+        if not self.humans:
+            return self.conflict_kind.human_policies(self.settings.decision)
+        return self.humans[0].policies
 
     @cached_property
     def human_policy_before(self) -> HumanPolicy | None:
-        """``pi_before``: velocity tracking at the HV's initial reference speed."""
-        if self.settings.human is None:
-            return None
-        return HumanPolicy("before", PolicyKind.TRACK, self.settings.human.v_ref_before_mps)
+        """``pi_before`` of the first HV: velocity tracking at its initial reference speed."""
+        return self.humans[0].policy_before if self.humans else None
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with top-level or dotted settings replaced, re-validated.
@@ -306,7 +419,7 @@ class Scenario:
         """
         data = self.settings.model_dump()
         for dotted, value in changes.items():
-            _set_dotted(data, dotted.split("."), value)
+            set_dotted(data, dotted.split("."), value)
         # Changing only keys the [initial] box draws leaves its corner check as it was
         # (each corner overwrites exactly those keys): no need to run it again.
         return _build(self.file, data, check_initial=not set(changes) <= set(self.settings.initial))
@@ -363,20 +476,40 @@ def flatten_ranges(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def dotted_value(data: Mapping[str, Any], dotted: str) -> tuple[bool, Any]:
-    """``(present, value)`` of a dotted key in nested settings."""
+    """``(present, value)`` of a dotted key in nested settings.
+
+    A number indexes a list (``humans.1.depart_pos_m``); ``human.*`` reads the first HV
+    of settings that hold ``humans`` (the ``[human]`` alias).
+    """
     node: Any = data
-    for key in dotted.split("."):
-        if not isinstance(node, Mapping) or key not in node:
+    for key in _aliased(data, dotted.split(".")):
+        if isinstance(node, list) and key.isdigit() and int(key) < len(node):
+            node = node[int(key)]
+        elif isinstance(node, Mapping) and key in node:
+            node = node[key]
+        else:
             return False, None
-        node = node[key]
     return True, node
 
 
-def _set_dotted(data: dict[str, Any], keys: Sequence[str], value: Any) -> None:
-    node = data
+def _aliased(data: Mapping[str, Any], keys: Sequence[str]) -> list[str]:
+    """``human.x`` as ``humans.0.x`` where ``data`` holds a ``humans`` list, not ``human``."""
+    if keys and keys[0] == "human" and "human" not in data and isinstance(data.get("humans"), list):
+        return ["humans", "0", *keys[1:]]
+    return list(keys)
+
+
+def set_dotted(data: dict[str, Any], keys: Sequence[str], value: Any) -> None:
+    """Set a dotted key (its parts ``keys``), creating tables on the way (see
+    :func:`dotted_value` for list indices and the ``human`` alias)."""
+    node: Any = data
+    keys = _aliased(data, keys)
     for key in keys[:-1]:
-        node = node.setdefault(key, {})
-    node[keys[-1]] = value
+        node = node[int(key)] if isinstance(node, list) else node.setdefault(key, {})
+    if isinstance(node, list):
+        node[int(keys[-1])] = value
+    else:
+        node[keys[-1]] = value
 
 
 def resolve_named_toml(
@@ -476,10 +609,13 @@ def _field_name(location: Sequence[int | str]) -> str:
     return "".join(parts) or "(top level)"
 
 
-def _validation_error(path: Path, err: ValidationError) -> ScenarioError:
+def _validation_error(path: Path, err: ValidationError, single_human: bool = True) -> ScenarioError:
+    """One error naming the first problem's field (``human.*`` for a one-HV file)."""
     problems = err.errors(include_url=False)
     first = problems[0]
     field = _field_name(first["loc"])
+    if single_human and field.startswith("humans[0]"):
+        field = "human" + field.removeprefix("humans[0]")
     reason = first["msg"].removeprefix("Value error, ")
     if "input" in first and first["type"] not in ("missing", "extra_forbidden"):
         reason += f" (got {first['input']!r})"
@@ -498,7 +634,9 @@ def _build(path: Path, data: dict[str, Any], check_initial: bool = True) -> Scen
     try:
         settings = ScenarioFile.model_validate(data)
     except ValidationError as err:
-        raise _validation_error(path, err) from None
+        humans = data.get("humans")
+        single = not isinstance(humans, list) or len(humans) <= 1
+        raise _validation_error(path, err, single) from None
     scenario = _with_network(path, settings)
     if settings.initial and check_initial:
         _check_initial(path, settings)
@@ -539,7 +677,7 @@ def _check_initial(path: Path, settings: ScenarioFile) -> None:
         corner_data = settings.model_dump()
         corner_data["initial"] = {}
         for key, value in corner.items():
-            _set_dotted(corner_data, key.split("."), value)
+            set_dotted(corner_data, key.split("."), value)
         try:
             _with_network(path, ScenarioFile.model_validate(corner_data))
         except ValidationError as err:
@@ -555,9 +693,6 @@ def _check_initial(path: Path, settings: ScenarioFile) -> None:
 
 
 def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
-    # Imported here: the network geometry needs sumolib, the schema above does not.
-    from .sumo.geometry import route_path
-
     network_file = (path.parent / settings.network).resolve()
     if not network_file.is_file():
         raise ScenarioError(path, "network", f"network file {network_file} not found")
@@ -571,42 +706,34 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
 
     decision = settings.decision
     kind = conflict_kind(decision.kind)
-
-    def conflict(route: Sequence[str], field: str) -> RouteConflict:
-        """The conflict along ``route`` (``field`` names it), found by the kind's finder."""
+    ego_length = _route_length(path, network_file, settings.ego.route, "ego.route")
+    single = len(settings.humans) == 1
+    if not kind.needs_human:
         try:
-            length = route_path(network_file, route).length_m
+            ego_conflict = kind.route_conflict(network_file, settings, None, True, ego_length)
         except ValueError as err:
-            raise ScenarioError(path, field, str(err)) from None
-        if not kind.needs_human:
-            try:
-                return kind.route_conflict(network_file, settings, True, length)
-            except ValueError as err:
-                raise ScenarioError(path, field, str(err)) from None
-        if settings.human is None:
+            raise ScenarioError(path, "ego.route", str(err)) from None
+        humans: list[HumanVehicle] = []
+    else:
+        if not settings.humans:
             raise ScenarioError(path, "human", f"a '{decision.kind}' decision needs a [human]")
-        try:  # a pair that does not meet is the HV route's fault: the AV's comes first
-            route_path(network_file, settings.human.route)
-            return kind.route_conflict(network_file, settings, field == "ego.route", length)
-        except ValueError as err:
-            raise ScenarioError(path, "human.route", str(err)) from None
-
-    ego_conflict = conflict(settings.ego.route, "ego.route")
+        humans = [
+            _human_vehicle(path, network_file, settings, kind, index, single)
+            for index in range(len(settings.humans))
+        ]
+        ego_conflict = humans[0].ego_conflict
     _check_departure(path, "ego", settings.ego.depart_pos_m, ego_conflict)
     _check_route_length(path, settings, ego_conflict)
-    human_conflict = None
-    if kind.needs_human:
-        human = settings.human
-        if human is None:
-            raise ScenarioError(path, "human", f"a '{decision.kind}' decision needs a [human]")
-        human_conflict = conflict(human.route, "human.route")
-        _check_departure(path, "human", human.depart_pos_m, human_conflict)
-        if not human.depart_pos_m < human.s_br_m < human_conflict.s_conflict_m:
+    for human in humans:
+        _check_departure(path, human.field, human.settings.depart_pos_m, human.conflict)
+        _check_departure(path, "ego", settings.ego.depart_pos_m, human.ego_conflict)
+        if not human.settings.depart_pos_m < human.settings.s_br_m < human.conflict.s_conflict_m:
             raise ScenarioError(
                 path,
-                "human.s_br_m",
-                f"{human.s_br_m:g} m must lie after the departure ({human.depart_pos_m:g} m) "
-                f"and before the conflict point at {human_conflict.s_conflict_m:.1f} m",
+                f"{human.field}.s_br_m",
+                f"{human.settings.s_br_m:g} m must lie after the departure "
+                f"({human.settings.depart_pos_m:g} m) and before the conflict point at "
+                f"{human.conflict.s_conflict_m:.1f} m",
             )
     settings = kind.check(path, settings, ego_conflict)
     return Scenario(
@@ -614,8 +741,50 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
         settings=settings,
         network_file=network_file,
         ego_conflict=ego_conflict,
-        human_conflict=human_conflict,
+        humans=tuple(humans),
         additional_routes=tuple(additional),
+    )
+
+
+def _route_length(path: Path, network_file: Path, route: Sequence[str], field: str) -> float:
+    """The route's path length [m] (``field`` names it in the error)."""
+    # Imported here: the network geometry needs sumolib, the schema above does not.
+    from .sumo.geometry import route_path
+
+    try:
+        return route_path(network_file, route).length_m
+    except ValueError as err:
+        raise ScenarioError(path, field, str(err)) from None
+
+
+def _human_vehicle(
+    path: Path,
+    network_file: Path,
+    settings: ScenarioFile,
+    kind: ConflictKind,
+    index: int,
+    single: bool,
+) -> HumanVehicle:
+    """HV ``index`` with its conflict found by the kind on both routes."""
+    human = settings.humans[index]
+    field = "human" if single else f"humans[{index}]"
+    own_length = _route_length(path, network_file, human.route, f"{field}.route")
+    ego_length = _route_length(path, network_file, settings.ego.route, "ego.route")
+    try:  # a pair that does not meet is the HV route's fault: the AV's comes first
+        ego_conflict = kind.route_conflict(network_file, settings, human, True, ego_length)
+        conflict = kind.route_conflict(network_file, settings, human, False, own_length)
+    except ValueError as err:
+        raise ScenarioError(path, f"{field}.route", str(err)) from None
+    decision = settings.decision if human.decision is None else human.decision
+    return HumanVehicle(
+        index=index,
+        vehicle_id=settings.human_ids()[index],
+        field=field,
+        settings=human,
+        conflict=conflict,
+        ego_conflict=ego_conflict,
+        decision=decision,
+        policies=kind.human_policies(decision),
     )
 
 
@@ -679,5 +848,5 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     path = resolve_scenario_path(name_or_path)
     data = _read_toml(path)
     for dotted, value in overrides.items():
-        _set_dotted(data, dotted.split("."), value)
+        set_dotted(data, dotted.split("."), value)
     return _build(path, data)

@@ -9,7 +9,13 @@ from pathlib import Path
 import pytest
 
 from sumo_branch.cli import main
-from sumo_branch.scenario import SCENARIOS_DIR, ScenarioError, load_scenario, shipped_scenarios
+from sumo_branch.scenario import (
+    SCENARIOS_DIR,
+    ScenarioError,
+    dotted_value,
+    load_scenario,
+    shipped_scenarios,
+)
 
 NETWORKS = SCENARIOS_DIR.parent / "networks"
 
@@ -195,10 +201,7 @@ def test_shipped_scenarios_draw_valid_distinct_initial_states(name: str) -> None
         drawn = scenario.with_random_initial(draws.index(draw))
         data = drawn.settings.model_dump()
         for key, value in draw.items():
-            node = data
-            for part in key.split("."):
-                node = node[part]
-            assert node == value, key
+            assert dotted_value(data, key) == (True, value), key
 
 
 def test_merge_standstill_keeps_its_standstill_under_random_initial() -> None:

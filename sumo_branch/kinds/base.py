@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from ..agents import TrafficLightAgent
     from ..models.decision import DecisionParams
     from ..planners.base import Observation
-    from ..scenario import Scenario, ScenarioFile
+    from ..scenario import HumanSettings, HumanVehicle, Scenario, ScenarioFile
 
 #: When the world tells the AV which policy an HV took, after it branched (the paper's
 #: ``dt_obs``; each decision's ``reveal_after_s`` defaults to it) [s].
@@ -118,7 +118,12 @@ class ConflictKind(ABC):
     # -- the network ----------------------------------------------------------------
     @abstractmethod
     def route_conflict(
-        self, network_file: Path, settings: ScenarioFile, ego: bool, length_m: float
+        self,
+        network_file: Path,
+        settings: ScenarioFile,
+        human: HumanSettings | None,
+        ego: bool,
+        length_m: float,
     ) -> RouteConflict:
         """The conflict along the AV's (``ego``) or the HV's route, found on the network
         from both routes' lane shapes (:mod:`..sumo.geometry`'s finders).
@@ -126,6 +131,7 @@ class ConflictKind(ABC):
         Args:
             network_file: the ``.net.xml``.
             settings: the scenario's settings (routes, margins).
+            human: the HV the AV meets there (``None`` for kinds without HV).
             ego: the AV's route, else the HV's.
             length_m: the route's whole path length [m].
 
@@ -208,14 +214,19 @@ class ConflictKind(ABC):
         return None
 
     def decide(
-        self, scenario: Scenario, u_decision: float, states: tuple[float, float, float, float]
+        self,
+        scenario: Scenario,
+        u_decision: float,
+        states: tuple[float, float, float, float],
+        human: HumanVehicle | None = None,
     ) -> tuple[str, float | None]:
         """The HV's branch at ``s_br``: ``(name, P_cross or None)``.
 
         Args:
             scenario: the scenario.
-            u_decision: the episode's uniform draw.
-            states: ``(xi_h, v_h, xi_a, v_a)`` then [m, m/s].
+            u_decision: the HV's uniform draw.
+            states: ``(xi_h, v_h, xi_a, v_a)`` then [m, m/s], in the HV's conflict frame.
+            human: the deciding HV (default: the first).
         """
         raise ValueError(f"a '{self.name}' decision has no human driver")
 
@@ -224,7 +235,13 @@ class ConflictKind(ABC):
         return None
 
     def crossing_probability(
-        self, scenario: Scenario, xi_h: float, v_h: float, xi_a: float, v_a: float
+        self,
+        scenario: Scenario,
+        xi_h: float,
+        v_h: float,
+        xi_a: float,
+        v_a: float,
+        human: HumanVehicle | None = None,
     ) -> float:
         """The decision model on the actual states [m, m/s] (kinds with a model)."""
         raise TypeError(f"a '{self.name}' conflict has no decision model")
@@ -236,6 +253,15 @@ class ConflictKind(ABC):
     # -- the IDM baseline's yield rule -------------------------------------------------
     @abstractmethod
     def idm_acceleration(
-        self, idm: Any, observation: Observation, yielding: bool
+        self,
+        idm: Any,
+        observation: Observation,
+        yielding: bool,
+        human: HumanVehicle | None = None,
     ) -> tuple[float, bool]:
-        """The IDM planner's acceleration [m/s^2] and whether it yields now."""
+        """The IDM planner's acceleration [m/s^2] and whether it yields now.
+
+        ``observation.human`` and ``observation.ego`` are in the conflict frame of
+        ``human`` (default: the scenario's first HV); with several HVs the IDM planner
+        asks once per HV and takes the smallest acceleration.
+        """

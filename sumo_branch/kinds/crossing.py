@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from ..planners.base import Observation
-    from ..scenario import Scenario, ScenarioFile
+    from ..scenario import HumanSettings, HumanVehicle, Scenario, ScenarioFile
 
 
 class CrossingDecision(Settings):
@@ -79,16 +79,28 @@ class CrossingDecision(Settings):
 
 
 def crossing_probability(
-    scenario: Scenario, xi_h: float, v_h: float, xi_a: float, v_a: float
+    scenario: Scenario,
+    xi_h: float,
+    v_h: float,
+    xi_a: float,
+    v_a: float,
+    human: HumanVehicle | None = None,
 ) -> float:
-    """``P_cross`` on the given states [m, m/s]; 1 once the AV has left the conflict zone."""
-    decision = scenario.settings.decision
-    ego_zone = scenario.ego_conflict.zone_length_m
-    if xi_a - scenario.settings.ego.length_m > ego_zone:
+    """``P_cross`` on the given states [m, m/s]; 1 once the AV has left the conflict zone.
+
+    Args:
+        scenario: the scenario.
+        xi_h, v_h: the HV's state, relative to its conflict point [m, m/s].
+        xi_a, v_a: the AV's, relative to the same conflict along its route [m, m/s].
+        human: the HV (default: the first).
+    """
+    human = scenario.humans[0] if human is None else human
+    decision = human.decision
+    if xi_a - scenario.settings.ego.length_m > human.ego_conflict.zone_length_m:
         return 1.0
-    zone = scenario.human_conflict.zone_length_m  # type: ignore[union-attr]
-    length = scenario.settings.human.length_m  # type: ignore[union-attr]
-    return float(p_cross_at(xi_a, v_a, xi_h, v_h, zone, length, decision.params()))  # type: ignore[union-attr]
+    zone = human.conflict.zone_length_m
+    length = human.settings.length_m
+    return float(p_cross_at(xi_a, v_a, xi_h, v_h, zone, length, decision.params()))
 
 
 class CrossingKind(ConflictKind):
@@ -98,13 +110,18 @@ class CrossingKind(ConflictKind):
     decision = CrossingDecision
 
     def route_conflict(
-        self, network_file: Path, settings: ScenarioFile, ego: bool, length_m: float
+        self,
+        network_file: Path,
+        settings: ScenarioFile,
+        human: HumanSettings | None,
+        ego: bool,
+        length_m: float,
     ) -> RouteConflict:
         """The route's passage through the junction where the routes first cross,
         widened by ``planner.zone_margin_m`` on each side."""
         from ..sumo.geometry import find_crossing
 
-        zone = find_crossing(network_file, settings.ego.route, settings.human.route)  # type: ignore[union-attr]
+        zone = find_crossing(network_file, settings.ego.route, human.route)  # type: ignore[union-attr]
         entry, exit_ = (
             (zone.ego_entry_m, zone.ego_exit_m) if ego else (zone.human_entry_m, zone.human_exit_m)
         )
@@ -146,16 +163,26 @@ class CrossingKind(ConflictKind):
         return [p_cross if b == "cross" else 1 - p_cross for b in branches]
 
     def crossing_probability(
-        self, scenario: Scenario, xi_h: float, v_h: float, xi_a: float, v_a: float
+        self,
+        scenario: Scenario,
+        xi_h: float,
+        v_h: float,
+        xi_a: float,
+        v_a: float,
+        human: HumanVehicle | None = None,
     ) -> float:
         """See :func:`crossing_probability`."""
-        return crossing_probability(scenario, xi_h, v_h, xi_a, v_a)
+        return crossing_probability(scenario, xi_h, v_h, xi_a, v_a, human)
 
     def decide(
-        self, scenario: Scenario, u_decision: float, states: tuple[float, float, float, float]
+        self,
+        scenario: Scenario,
+        u_decision: float,
+        states: tuple[float, float, float, float],
+        human: HumanVehicle | None = None,
     ) -> tuple[str, float | None]:
         """Cross with probability ``P_cross`` on the actual states at ``s_br``."""
-        probability = crossing_probability(scenario, *states)
+        probability = crossing_probability(scenario, *states, human)
         return ("cross" if u_decision < probability else "stop"), probability
 
     def resumed_policy(self, decision: Any) -> HumanPolicy:
@@ -163,20 +190,24 @@ class CrossingKind(ConflictKind):
         return HumanPolicy("go", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps)
 
     def idm_acceleration(
-        self, idm: Any, observation: Observation, yielding: bool
+        self,
+        idm: Any,
+        observation: Observation,
+        yielding: bool,
+        human: HumanVehicle | None = None,
     ) -> tuple[float, bool]:
         """Go when the HV has cleared, waits, or arrives later by a margin; else stop."""
-        ego, human = observation.ego, observation.human
-        scenario = idm.scenario
-        zone_ego = scenario.ego_conflict.zone_length_m
-        if human is None or ego.xi_m >= 0.0:
+        ego, observed = observation.ego, observation.human
+        vehicle = idm.scenario.humans[0] if human is None else human
+        zone_ego = vehicle.ego_conflict.zone_length_m
+        if observed is None or ego.xi_m >= 0.0:
             return idm.idm(ego.v_mps), False
-        zone_human = scenario.human_conflict.zone_length_m
-        human_length = scenario.settings.human.length_m
-        cleared = human.xi_m - human_length > zone_human
-        waiting = human.xi_m < 0.0 and human.v_mps < 0.3 and observation.branch == "stop"
+        zone_human = vehicle.conflict.zone_length_m
+        human_length = vehicle.settings.length_m
+        cleared = observed.xi_m - human_length > zone_human
+        waiting = observed.xi_m < 0.0 and observed.v_mps < 0.3 and observation.branch == "stop"
         t_clear = idm.time_to(zone_ego + idm.length - ego.xi_m, ego.v_mps)
-        t_human = idm.time_to(-human.xi_m, human.v_mps) if human.xi_m < 0.0 else 0.0
+        t_human = idm.time_to(-observed.xi_m, observed.v_mps) if observed.xi_m < 0.0 else 0.0
         go = cleared or waiting or t_clear + idm.params.gap_time_s < t_human
         if go:
             return idm.idm(ego.v_mps), False

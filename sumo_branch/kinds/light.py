@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 
     from ..agents import TrafficLightAgent
     from ..planners.base import Observation
-    from ..scenario import Scenario, ScenarioFile
+    from ..scenario import HumanSettings, HumanVehicle, Scenario, ScenarioFile
 
 #: The tree's branches: the light's colour at ``s_br``.
 LIGHT_BRANCHES = ("green", "red")
@@ -56,7 +56,12 @@ class LightKind(ConflictKind):
     branches_at_ego = True
 
     def route_conflict(
-        self, network_file: Path, settings: ScenarioFile, ego: bool, length_m: float
+        self,
+        network_file: Path,
+        settings: ScenarioFile,
+        human: HumanSettings | None,
+        ego: bool,
+        length_m: float,
     ) -> RouteConflict:
         """The stop line: the end of the incoming lane at the route's first light."""
         from ..sumo.geometry import find_signal
@@ -151,7 +156,11 @@ class LightKind(ConflictKind):
         return TrafficLightAgent(scenario, u_decision)
 
     def idm_acceleration(
-        self, idm: Any, observation: Observation, yielding: bool
+        self,
+        idm: Any,
+        observation: Observation,
+        yielding: bool,
+        human: HumanVehicle | None = None,
     ) -> tuple[float, bool]:
         """Stop before the line while red, else cruise."""
         ego = observation.ego

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from ..planners.base import Observation
-    from ..scenario import Scenario, ScenarioFile
+    from ..scenario import HumanSettings, HumanVehicle, Scenario, ScenarioFile
 
 
 class DriverTypeOption(Settings):
@@ -66,12 +66,17 @@ class MergeKind(ConflictKind):
     decision = DriverTypeDecision
 
     def route_conflict(
-        self, network_file: Path, settings: ScenarioFile, ego: bool, length_m: float
+        self,
+        network_file: Path,
+        settings: ScenarioFile,
+        human: HumanSettings | None,
+        ego: bool,
+        length_m: float,
     ) -> RouteConflict:
         """The merge point: the start of the first lane both routes drive."""
         from ..sumo.geometry import find_merge
 
-        merge = find_merge(network_file, settings.ego.route, settings.human.route)  # type: ignore[union-attr]
+        merge = find_merge(network_file, settings.ego.route, human.route)  # type: ignore[union-attr]
         return RouteConflict(merge.ego_m if ego else merge.human_m, 0.0, length_m)
 
     def human_policies(self, decision: Any) -> tuple[HumanPolicy, ...]:
@@ -100,30 +105,40 @@ class MergeKind(ConflictKind):
         )
 
     def decide(
-        self, scenario: Scenario, u_decision: float, states: tuple[float, float, float, float]
+        self,
+        scenario: Scenario,
+        u_decision: float,
+        states: tuple[float, float, float, float],
+        human: HumanVehicle | None = None,
     ) -> tuple[str, float | None]:
-        """The drawn driver type."""
-        return self.predetermined_branch(scenario.settings.decision, u_decision), None
+        """The drawn driver type (of ``human``'s decision; default the first HV's)."""
+        decision = scenario.settings.decision if human is None else human.decision
+        return self.predetermined_branch(decision, u_decision), None
 
     def idm_acceleration(
-        self, idm: Any, observation: Observation, yielding: bool
+        self,
+        idm: Any,
+        observation: Observation,
+        yielding: bool,
+        human: HumanVehicle | None = None,
     ) -> tuple[float, bool]:
         """Yield (follow the HV) unless the AV reaches the merge point first with a margin."""
-        ego, human = observation.ego, observation.human
-        if human is None or ego.xi_m > human.xi_m + 2.0 * idm.length:
+        ego, observed = observation.ego, observation.human
+        if observed is None or ego.xi_m > observed.xi_m + 2.0 * idm.length:
             return idm.idm(ego.v_mps), False
         if not yielding:
             t_ego = idm.time_to(-ego.xi_m, ego.v_mps)
-            t_human = idm.time_to(-human.xi_m, human.v_mps)
+            t_human = idm.time_to(-observed.xi_m, observed.v_mps)
             # Ahead only counts on the shared lane: an AV still on the ramp is ahead along
             # xi whenever its ramp is shorter, and an HV that reaches the merge point first
             # does not yield to it (the simulated HV follows it only once it leads).
-            ahead_now = ego.xi_m >= 0.0 and ego.xi_m > human.xi_m
+            ahead_now = ego.xi_m >= 0.0 and ego.xi_m > observed.xi_m
             yielding = not (ahead_now or t_ego + idm.params.gap_time_s < t_human)
         if yielding:
-            human_length = idm.scenario.settings.human.length_m
-            gap = human.xi_m - human_length - ego.xi_m
-            u = idm.idm(ego.v_mps, gap, human.v_mps)
+            vehicle = idm.scenario.humans[0] if human is None else human
+            human_length = vehicle.settings.length_m
+            gap = observed.xi_m - human_length - ego.xi_m
+            u = idm.idm(ego.v_mps, gap, observed.v_mps)
             # Side by side on separate lanes the projected gap is near zero; there is room
             # to open it comfortably while the merge point is far.
             far_m = ego.v_mps**2 / (2.0 * idm.b_comf) + idm.params.standstill_m

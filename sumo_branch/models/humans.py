@@ -19,6 +19,13 @@ Policies:
 - stop: constant deceleration that brings the HV to rest at a stop position before the
   conflict zone, ``u = -v^2 / (2 (xi_stop - xi))``.
 
+Several HVs on one lane (:func:`policy_acceleration`'s ``hv_ahead``): every policy, before
+and after ``s_br``, also keeps its distance to the HV directly ahead on its lane with the
+same vehicle-following law, ``u = min(u_policy, K_v (v_ahead - v) + K_d (d - d_ref))`` —
+blind to the AV before branching as in the paper, never blind to the car in front. With
+the AV also ahead (``follow`` after branching), the HV respects both: the smaller of the
+two laws' accelerations.
+
 Every output is bounded to ``[-brake_limit, accel_max]``: the courtesy braking limit of
 the paper ("assumes a limit to the HV's braking capabilities") applies to the HV in the
 simulator and in the prediction alike. ``no_reverse`` keeps the speed non-negative.
@@ -122,8 +129,7 @@ def vehicle_following(
         Acceleration [m/s^2] (unbounded).
     """
     free = velocity_tracking(v_mps, v_ref_mps, params)
-    interaction = params.k_v * (v_lead_mps - v_mps) + params.k_d * (gap_m - params.d_ref_m)
-    return fmin(free, interaction)
+    return fmin(free, gap_keeping(v_mps, gap_m, v_lead_mps, params))
 
 
 def stopping(xi_m: Scalar, v_mps: Scalar, xi_stop_m: float, standstill_m: float = 0.5) -> Scalar:
@@ -151,6 +157,7 @@ def policy_acceleration(
     v_a_mps: Scalar,
     dt_s: float,
     av_ahead: object = False,
+    hv_ahead: tuple[Scalar, Scalar] | None = None,
 ) -> Scalar:
     """The HV's acceleration under ``policy`` [m/s^2], with the driver's limits applied.
 
@@ -164,6 +171,8 @@ def policy_acceleration(
         dt_s: step length the acceleration is held for [s].
         av_ahead: whether the AV is the vehicle ahead (``follow`` only): a bool in the
             simulator, a bool or a CasADi condition (:func:`av_leads`) in the MPC.
+        hv_ahead: position [m] and speed [m/s] of the HV directly ahead on its lane, in
+            its coordinate (``None``: none); every policy keeps its distance to it.
 
     Returns:
         Bounded acceleration [m/s^2].
@@ -176,4 +185,22 @@ def policy_acceleration(
         raw = if_else(av_ahead, following, free)
     else:
         raw = velocity_tracking(v_h_mps, policy.v_ref_mps, params)
+    if hv_ahead is not None:
+        xi_ahead, v_ahead = hv_ahead
+        raw = fmin(raw, gap_keeping(v_h_mps, xi_ahead - xi_h_m, v_ahead, params))
     return bounded(raw, v_h_mps, params, dt_s)
+
+
+def gap_keeping(v_mps: Scalar, gap_m: Scalar, v_lead_mps: Scalar, params: DriverParams) -> Scalar:
+    """The interaction term of vehicle following, ``K_v (v_lead - v) + K_d (d - d_ref)``.
+
+    Args:
+        v_mps: the follower's speed [m/s].
+        gap_m: front-to-front distance to the vehicle ahead [m].
+        v_lead_mps: its speed [m/s].
+        params: the follower's gains.
+
+    Returns:
+        Acceleration [m/s^2] (unbounded).
+    """
+    return params.k_v * (v_lead_mps - v_mps) + params.k_d * (gap_m - params.d_ref_m)

@@ -22,6 +22,29 @@ class VehicleState:
 
 
 @dataclass(frozen=True)
+class HumanObservation:
+    """What the AV knows of one interacting HV (of several).
+
+    Attributes:
+        vehicle_id: its SUMO id.
+        state: its state relative to its conflict point (``None``: left the network).
+        ego_xi_m: the AV's position relative to the same conflict along the AV's route [m].
+        branched: it has passed its ``s_br``.
+        t_branch_s: when [s] (``None`` before).
+        branch: its policy once the AV can tell it (``dt_obs`` after branching).
+        oracle_branch: its policy where the draw has fixed it (Prescient only).
+    """
+
+    vehicle_id: str
+    state: VehicleState | None
+    ego_xi_m: float
+    branched: bool = False
+    t_branch_s: float | None = None
+    branch: str | None = None
+    oracle_branch: str | None = None
+
+
+@dataclass(frozen=True)
 class Observation:
     """What the AV knows at a planning cycle.
 
@@ -37,6 +60,8 @@ class Observation:
         light_red: the light's current state once revealed, ``None`` before.
         oracle_branch: the true branch where the episode has fixed it in advance (merge
             driver type, light colour) — only the Prescient planner may read it.
+        humans: every interacting HV, in the scenario's order (``human`` and the fields
+            after it are the first one's, as a one-HV planner reads them).
     """
 
     t_s: float
@@ -48,6 +73,7 @@ class Observation:
     branch: str | None = None
     light_red: bool | None = None
     oracle_branch: str | None = None
+    humans: tuple[HumanObservation, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -77,6 +103,34 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class HumanBranchPlan:
+    """One HV in one branch of a plan over several HVs.
+
+    Attributes:
+        vehicle_id: its SUMO id.
+        policy: its policy in the branch.
+        order: ``ahead`` (the AV passes first) or ``behind``.
+        trajectory: its predicted trajectory (its own conflict frame).
+        present: it is on the network.
+    """
+
+    vehicle_id: str
+    policy: str
+    order: str
+    trajectory: Trajectory
+    present: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (``t``, ``s``, ``v``, ``u`` as in :class:`Trajectory`)."""
+        return {
+            "policy": self.policy,
+            "order": self.order,
+            "present": self.present,
+            **self.trajectory.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
 class BranchPlan:
     """One branch of a plan: an HV policy with the AV's plan for it.
 
@@ -85,7 +139,11 @@ class BranchPlan:
         probability: its probability in the objective.
         order: ``ahead`` / ``behind`` (AV relative to the HV) or ``none``.
         av: the AV's planned trajectory.
-        hv: the HV's predicted trajectory (``None`` without HV).
+        hv: the HV's predicted trajectory (``None`` without HV; the first HV's with several).
+        humans: with several HVs, each one's policy, order and trajectory in the branch
+            (a branch is then a joint scenario, ``policy`` its policies joined by ``/``).
+        tied_steps: with several HVs, how many first steps the branch's AV inputs equal
+            the first branch's (the observation ties).
     """
 
     policy: str
@@ -93,16 +151,22 @@ class BranchPlan:
     order: str
     av: Trajectory
     hv: Trajectory | None = None
+    humans: tuple[HumanBranchPlan, ...] = ()
+    tied_steps: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
-        return {
+        out = {
             "policy": self.policy,
             "probability": float(self.probability),
             "order": self.order,
             "av": self.av.to_dict(),
             "hv": None if self.hv is None else self.hv.to_dict(),
         }
+        if self.humans:
+            out["humans"] = {h.vehicle_id: h.to_dict() for h in self.humans}
+            out["tied_steps"] = self.tied_steps
+        return out
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..scenario import Scenario
-from .base import Observation, Plan
+from .base import Observation, Plan, VehicleState
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,8 @@ class IdmPlanner:
         self.b_max = ego.brake_max_mps2
         self.length = ego.length_m
         self._yielding = False
+        # with several HVs: whether it yields to each (the one-HV rule per HV)
+        self._yielding_to: dict[str, bool] = {}
 
     def idm(self, v: float, gap_m: float = math.inf, v_lead: float = 0.0) -> float:
         """IDM acceleration [m/s^2] for a bumper gap and leader speed (free road if inf)."""
@@ -73,9 +75,25 @@ class IdmPlanner:
         """One cycle."""
         start = time.perf_counter()
         ego = observation.ego
-        u, self._yielding = self.scenario.conflict_kind.idm_acceleration(
-            self, observation, self._yielding
-        )
+        kind = self.scenario.conflict_kind
+        if len(observation.humans) <= 1:
+            u, self._yielding = kind.idm_acceleration(self, observation, self._yielding)
+        else:  # each HV's rule in its own conflict frame, the most cautious one applies
+            u = math.inf
+            for human, seen in zip(self.scenario.humans, observation.humans, strict=True):
+                view = replace(
+                    observation,
+                    ego=VehicleState(seen.ego_xi_m, ego.v_mps),
+                    human=seen.state,
+                    human_branched=seen.branched,
+                    t_branch_s=seen.t_branch_s,
+                    branch=seen.branch,
+                )
+                yielding = self._yielding_to.get(human.vehicle_id, False)
+                u_i, yielding = kind.idm_acceleration(self, view, yielding, human)
+                self._yielding_to[human.vehicle_id] = yielding
+                u = min(u, u_i)
+            self._yielding = any(self._yielding_to.values())
         u = max(-self.b_max, min(self.a_max, u))
         return Plan(
             u0_mps2=u,

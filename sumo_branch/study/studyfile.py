@@ -43,8 +43,10 @@ from ..scenario import (
     Scenario,
     ScenarioError,
     _Settings,
+    dotted_value,
     load_scenario,
     resolve_named_toml,
+    set_dotted,
     shipped_names,
 )
 
@@ -567,31 +569,14 @@ def _check_keys(path: Path, settings: StudyFile, scenarios: Sequence[Scenario]) 
 
 def has_setting(data: Mapping[str, Any], dotted: str) -> bool:
     """Whether a dotted key names a setting in a scenario's dumped settings."""
-    node: Any = data
-    for key in dotted.split("."):
-        if not isinstance(node, Mapping) or key not in node:
-            return False
-        node = node[key]
-    return True
+    return dotted_value(data, dotted)[0]
 
 
 def get_setting(data: Mapping[str, Any], dotted: str) -> Any:
     """The value of a dotted key (``None`` when absent)."""
-    node: Any = data
-    for key in dotted.split("."):
-        if not isinstance(node, Mapping) or key not in node:
-            return None
-        node = node[key]
-    return node
+    return dotted_value(data, dotted)[1]
 
 
 def set_setting(data: dict[str, Any], dotted: str, value: Any) -> None:
-    """Set a dotted key in a nested dict (creating tables on the way)."""
-    keys = dotted.split(".")
-    node = data
-    for key in keys[:-1]:
-        child = node.get(key)
-        if not isinstance(child, dict):
-            child = node[key] = {}
-        node = child
-    node[keys[-1]] = value
+    """Set a dotted key in nested settings (creating tables on the way)."""
+    set_dotted(data, dotted.split("."), value)

@@ -148,6 +148,11 @@ class TreeMpcPlanner:
         solver_settings: SolverSettings | None = None,
         combinations: Sequence[Orders] | None = None,
     ) -> None:
+        if scenario.n_humans > 1:
+            raise ValueError(
+                f"scenario {scenario.name} has {scenario.n_humans} HVs: this planner plans "
+                "against one (the joint tree planner, JointTreeMpcPlanner, against several)"
+            )
         planner = scenario.settings.planner
         self.scenario = scenario
         self.config = config
