@@ -33,6 +33,47 @@ REVEAL_AFTER_S = 0.6
 
 
 @dataclass(frozen=True)
+class Outcome:
+    """One outcome of a decision the episode's draw alone fixes, and the draws that give it.
+
+    The world picks the outcome whose interval ``[u_low, u_high)`` holds the episode's
+    uniform draw ``u``, so the outcome's probability is the interval's length.
+
+    Attributes:
+        branch: the branch (light colour, driver type).
+        probability: its probability, ``u_high - u_low`` [-].
+        u_low: lower end of its interval of draws [-].
+        u_high: upper end (excluded) [-].
+    """
+
+    branch: str
+    probability: float
+    u_low: float
+    u_high: float
+
+    @property
+    def u(self) -> float:
+        """A draw that gives this outcome: the interval's midpoint [-]."""
+        return 0.5 * (self.u_low + self.u_high)
+
+
+def outcomes_by_cdf(names: list[str], probabilities: list[float]) -> tuple[Outcome, ...]:
+    """The outcomes of an inverse-CDF choice (``u < cumulative probability``), in order.
+
+    The last interval ends at 1 (the choice gives the last name to any ``u`` beyond the
+    sum); outcomes of probability 0 are left out (no draw gives them).
+    """
+    outcomes = []
+    low = 0.0
+    for index, (name, probability) in enumerate(zip(names, probabilities, strict=True)):
+        high = 1.0 if index == len(names) - 1 else min(1.0, low + probability)
+        if high > low:
+            outcomes.append(Outcome(name, high - low, low, high))
+        low = high
+    return tuple(outcomes)
+
+
+@dataclass(frozen=True)
 class RouteConflict:
     """Where a route meets the conflict, from the network geometry.
 
@@ -107,6 +148,7 @@ class ConflictKind(ABC):
         needs_human: the conflict is with an HV (else with the world itself: a light).
         orders: the orders the planner chooses among, per branch.
         branches_at_ego: the tree branches where the AV (not the HV) reaches ``s_br``.
+        why_not_enumerable: why :meth:`outcomes` is ``None`` (for error messages).
     """
 
     name: ClassVar[str]
@@ -114,6 +156,7 @@ class ConflictKind(ABC):
     needs_human: ClassVar[bool] = True
     orders: ClassVar[tuple[str, ...]] = (BEHIND, AHEAD)
     branches_at_ego: ClassVar[bool] = False
+    why_not_enumerable: ClassVar[str] = "its outcome is not fixed by the draw alone"
 
     # -- the network ----------------------------------------------------------------
     @abstractmethod
@@ -205,6 +248,12 @@ class ConflictKind(ABC):
     # -- the world's decision -------------------------------------------------------------
     def predetermined_branch(self, decision: Any, u_decision: float) -> str | None:
         """The branch the draw alone fixes (shown to Prescient), ``None``: not fixed."""
+        return None
+
+    def outcomes(self, decision: Any) -> tuple[Outcome, ...] | None:
+        """Every outcome the draw alone fixes, with its probability and its draws
+        (what a study with ``outcomes = "enumerate"`` runs); ``None`` when the outcome
+        also depends on the episode (see ``why_not_enumerable``)."""
         return None
 
     def decide(

@@ -96,6 +96,10 @@ class CrossingKind(ConflictKind):
 
     name = "crossing"
     decision = CrossingDecision
+    why_not_enumerable = (
+        "its outcome (cross / stop) is drawn against P_cross on the AV's state when the HV "
+        "reaches s_br, so its probability is not known before the episode runs"
+    )
 
     def route_conflict(
         self, network_file: Path, settings: ScenarioFile, ego: bool, length_m: float

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from ..schema import NonNegativeFloat, PositiveFloat, Probability, ScenarioError, Settings
-from .base import ConflictKind, PairGeometry, RouteConflict
+from .base import ConflictKind, Outcome, PairGeometry, RouteConflict, outcomes_by_cdf
 from .safety import NO_ORDER, Vehicle, YieldRule
 
 if TYPE_CHECKING:
@@ -143,6 +143,10 @@ class LightKind(ConflictKind):
     def predetermined_branch(self, decision: Any, u_decision: float) -> str:
         """The colour the draw fixes."""
         return "red" if u_decision < decision.p_red else "green"
+
+    def outcomes(self, decision: Any) -> tuple[Outcome, ...]:
+        """Red for draws in ``[0, p_red)``, green in ``[p_red, 1)``."""
+        return outcomes_by_cdf(["red", "green"], [decision.p_red, 1.0 - decision.p_red])
 
     def light_agent(self, scenario: Scenario, u_decision: float) -> TrafficLightAgent:
         """The uncertain light the world drives."""

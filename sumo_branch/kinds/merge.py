@@ -12,7 +12,14 @@ from pydantic import Field, model_validator
 
 from ..models.humans import HumanPolicy, PolicyKind
 from ..schema import NonNegativeFloat, PositiveFloat, Probability, Settings, check_probabilities
-from .base import REVEAL_AFTER_S, ConflictKind, PairGeometry, RouteConflict
+from .base import (
+    REVEAL_AFTER_S,
+    ConflictKind,
+    Outcome,
+    PairGeometry,
+    RouteConflict,
+    outcomes_by_cdf,
+)
 from .safety import AHEAD, Behind, Vehicle, YieldRule
 
 if TYPE_CHECKING:
@@ -97,6 +104,12 @@ class MergeKind(ConflictKind):
         """The driver type is fixed by the draw alone."""
         return pick_by_probability(
             [t.name for t in decision.types], [t.probability for t in decision.types], u_decision
+        )
+
+    def outcomes(self, decision: Any) -> tuple[Outcome, ...]:
+        """The driver types' intervals of :func:`pick_by_probability`, in file order."""
+        return outcomes_by_cdf(
+            [t.name for t in decision.types], [t.probability for t in decision.types]
         )
 
     def decide(
