@@ -107,6 +107,7 @@ def run_episode(
     planner: Planner | None = None,
     *,
     seed: int | None = None,
+    u_decision: float | None = None,
     out_dir: Path | None = None,
     gui: bool = False,
     sumo_args: Sequence[str] = (),
@@ -121,6 +122,8 @@ def run_episode(
         scenario: the validated scenario.
         planner: the AV's planner (default: the scenario's ``planner.name``).
         seed: overrides the scenario's seed (SUMO ``--seed`` and the decision draw).
+        u_decision: the decision draw in ``[0, 1)`` in place of ``decision_draw(seed)``
+            (a study that enumerates the decision's outcomes gives each one's draw).
         out_dir: write trajectories (CSV, Parquet), the summary and SUMO's tripinfo and
             statistics here; ``None`` writes nothing.
         gui: run ``sumo-gui`` instead of libsumo.
@@ -141,7 +144,10 @@ def run_episode(
     seed = settings.seed if seed is None else seed
     if planner is None:
         planner = make_planner(settings.planner.name, scenario)
-    u_decision = decision_draw(seed)
+    if u_decision is None:
+        u_decision = decision_draw(seed)
+    elif not 0.0 <= u_decision < 1.0:
+        raise ValueError(f"u_decision must lie in [0, 1), got {u_decision!r}")
     prefix = output_prefix(scenario, planner.name, seed)
     with tempfile.TemporaryDirectory(prefix="sumo_branch_") as scratch:
         work_dir = Path(scratch)

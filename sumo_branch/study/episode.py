@@ -110,7 +110,12 @@ def run_spec_episode(spec: EpisodeSpec, out_dir: Path, record_plans: bool = Fals
     scenario = load_scenario(spec.scenario_file, **dict(spec.overrides))
     planner = make_planner(scenario.settings.planner.name, scenario)
     return run_episode(
-        scenario, planner, seed=spec.seed, out_dir=out_dir, record_plans=record_plans
+        scenario,
+        planner,
+        seed=spec.seed,
+        u_decision=spec.u_decision,
+        out_dir=out_dir,
+        record_plans=record_plans,
     )
 
 
