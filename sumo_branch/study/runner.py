@@ -232,6 +232,7 @@ def _write_study_files(study: Study, specs: list[EpisodeSpec], out_dir: Path) ->
         "initial_keys": list(study.initial_keys),
         "random_keys": sorted(study.settings.initial),
         "seeds": list(study.seeds),
+        "outcomes": study.settings.outcomes,
         "updated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "episodes": [s.episode_id for s in specs],
         "digests": {s.episode_id: s.digest() for s in specs},

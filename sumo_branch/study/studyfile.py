@@ -8,6 +8,7 @@ ranges of randomised initial conditions and the seeds run at every grid point::
     name = "traffic_light_probabilities"
     scenarios = ["traffic_light"]
     seeds = 20                                   # seeds 0..19 at every grid point
+    outcomes = "enumerate"                       # red and green per seed, weighted
     planners = ["robust", "prescient", { name = "branch", overrides = { ... } }]
 
     [grid]
@@ -33,7 +34,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import tomllib
 from pydantic import Field, ValidationError, field_validator
@@ -115,6 +116,12 @@ class StudyFile(_Settings):
         seeds: episode seeds at every grid point: a count (seeds ``0 .. n-1``), a list,
             or ``{start, count}``; each seed drives SUMO and the HV's (or the light's)
             draw, the same for every planner.
+        outcomes: ``sample`` (default): one episode per seed, the decision drawn from
+            the seed; ``enumerate``: one episode per seed and outcome of the decision
+            (light colour, driver type), each with a draw inside that outcome's interval
+            and its probability as the row's ``weight``, so the report's means are exact
+            expectations over the decision per initial state. Only for decisions the
+            draw alone fixes (not the intersection's cross / stop).
         overrides: dotted scenario settings applied to every episode, e.g.
             ``{duration_s = 20.0}``.
         planners: the planner variants compared.
@@ -132,6 +139,7 @@ class StudyFile(_Settings):
     scenarios: list[str] = Field(min_length=1)
     seed: Annotated[int, Field(ge=0)] = 0
     seeds: Annotated[int, Field(ge=1)] | list[Annotated[int, Field(ge=0)]] | SeedRange = 10
+    outcomes: Literal["sample", "enumerate"] = "sample"
     overrides: dict[str, Any] = Field(default_factory=dict)
     planners: list[PlannerVariant] = Field(min_length=1)
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
@@ -290,6 +298,8 @@ def load_study_file(name_or_path: str | Path, *, check_planners: bool = True) ->
                 f"need finite [low, high] with low <= high, got [{low:g}, {high:g}]",
             )
     scenarios = tuple(_load_scenarios(path, settings))
+    if settings.outcomes == "enumerate":
+        _check_enumerable(path, scenarios)
     grid = tuple(_grid_points(path, settings))
     variants = tuple(_variants(path, settings))
     _check_keys(path, settings, scenarios)
@@ -457,6 +467,20 @@ def _load_scenarios(path: Path, settings: StudyFile) -> list[Scenario]:
         names.add(scenario.name)
         scenarios.append(scenario)
     return scenarios
+
+
+def _check_enumerable(path: Path, scenarios: Sequence[Scenario]) -> None:
+    """Every scenario's decision is fixed by the draw alone (``outcomes = "enumerate"``)."""
+    for scenario in scenarios:
+        kind = scenario.conflict_kind
+        if kind.outcomes(scenario.settings.decision) is None:
+            raise StudyError(
+                path,
+                "outcomes",
+                f"cannot enumerate the outcomes of scenario {scenario.name}: its "
+                f"'{kind.name}' decision cannot be enumerated, {kind.why_not_enumerable}; "
+                'use outcomes = "sample"',
+            )
 
 
 def _grid_points(path: Path, settings: StudyFile) -> list[GridPoint]:

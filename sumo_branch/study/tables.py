@@ -4,7 +4,9 @@
 episodes no longer planned, or run with other settings, are left out):
 
 - ``episodes``: one row per episode — id, scenario, variant, planner and switches, grid
-  point (the dotted keys as columns), seed, initial state, ``status`` and ``error``,
+  point (the dotted keys as columns), seed (with ``outcomes = "enumerate"``: the
+  ``outcome``, its probability ``weight`` and its draw ``u_decision``), initial state,
+  ``status`` and ``error``,
   the flattened ``run --json`` summary (``solve_ms_median``, ...), ``wall_s``;
 - ``trips``: SUMO's tripinfo per vehicle and episode (``episode_id`` + SUMO's
   attributes: ``id``, ``duration``, ``routeLength``, ``timeLoss``, ...).
@@ -50,6 +52,9 @@ _DTYPES: dict[str, str] = {
     "fixed_probabilities": "boolean",
     "grid_index": "int64",
     "seed": "int64",
+    "outcome": _STRING,
+    "weight": "float64",
+    "u_decision": "float64",
     "status": _STRING,
     "error": _STRING,
     "hv_decision": _STRING,
@@ -94,6 +99,11 @@ _SPEC_COLUMNS = (
     "fixed_probabilities",
     "grid_index",
 )
+
+
+#: Columns of a study that enumerates its decision's outcomes: the outcome the episode
+#: ran, its probability and the draw that gave it (absent from a sampled study).
+ENUMERATION_COLUMNS = ("outcome", "weight", "u_decision")
 
 
 @dataclass
@@ -194,6 +204,9 @@ def episode_row(record: Mapping[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {key: spec[key] for key in _SPEC_COLUMNS}
     row.update(spec["grid"])
     row["seed"] = spec["seed"]
+    for key in ENUMERATION_COLUMNS:  # only an enumerated episode has them
+        if key in spec:
+            row[key] = spec[key]
     row.update(spec["initial"])
     row["status"] = record["status"]
     row["error"] = record.get("error")
@@ -205,7 +218,9 @@ def episode_row(record: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _episode_columns(meta: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    lead = [*_SPEC_COLUMNS, *meta.get("grid_keys", []), "seed", *meta.get("initial_keys", [])]
+    enumerated = [k for k in ENUMERATION_COLUMNS if any(k in row for row in rows)]
+    lead = [*_SPEC_COLUMNS, *meta.get("grid_keys", []), "seed", *enumerated]
+    lead += meta.get("initial_keys", [])
     lead += ["status", "error"]
     return _columns(rows, lead, tail=("wall_s", "worker", "finished_at"))
 
