@@ -4,7 +4,7 @@
 
     sumo-branch study STUDY [--workers N] [--backend process|ray] [--address ADDR]
                             [--out DIR] [--max-episodes K] [--seeds N] [--dry-run]
-    sumo-branch report DIR [--csv FILE]
+    sumo-branch report DIR [--csv FILE] [--reference VARIANT] [--paired-csv FILE] [--markdown]
     sumo-branch figures [DIR ...] --out FIGDIR [--cycles]
 """
 
@@ -64,10 +64,22 @@ def add_commands(commands: Any) -> None:
     study.add_argument("--quiet", action="store_true", help="no progress output")
 
     report = commands.add_parser(
-        "report", help="aggregate table of a study directory (mean ± 95%% CI)"
+        "report",
+        help="aggregate table of a study directory (mean ± 95%% CI) and paired differences "
+        "between its planners",
     )
     report.add_argument("directory", type=Path, help="study directory (the --out of study)")
     report.add_argument("--csv", type=Path, help="also write the aggregate table as CSV")
+    report.add_argument(
+        "--reference",
+        metavar="VARIANT",
+        help="variant label (or planner name) the paired differences are taken against "
+        "(default: the first Branch variant, else the first variant)",
+    )
+    report.add_argument(
+        "--paired-csv", type=Path, metavar="FILE", help="also write the paired differences as CSV"
+    )
+    report.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
 
     figures = commands.add_parser("figures", help="figures of study directories (PNG and PDF)")
     figures.add_argument("directories", type=Path, nargs="*", help="study directories")
@@ -109,10 +121,13 @@ def _cmd_study(args: argparse.Namespace) -> int:
         specs = plan_study(study)
         states = status_of(specs, out)
         counts = {s: sum(1 for v in states.values() if v == s) for s in set(states.values())}
+        outcomes = ""
+        if study.settings.outcomes == "enumerate":
+            outcomes = " x every outcome of the decision (enumerated, probability-weighted)"
         print(
             f"study {study.name}: {len(specs)} episodes = {len(study.scenarios)} scenario(s) x "
             f"{len(study.variants)} variant(s) x {len(study.grid)} grid point(s) x "
-            f"{len(study.seeds)} seed(s)"
+            f"{len(study.seeds)} seed(s){outcomes}"
         )
         print("  variants: " + "; ".join(v.label for v in study.variants))
         print(f"  in {out}: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
@@ -146,14 +161,30 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from .study import load_study
-    from .study.report import aggregate, format_report
+    from .study.report import (
+        aggregate,
+        format_paired,
+        format_report,
+        paired_differences,
+        reference_variant,
+    )
 
     results = load_study(args.directory)
-    print(format_report(results))
+    if not results.episodes.empty:  # a bad --reference fails before any output
+        reference_variant(results, args.reference)
+    print(format_report(results, markdown=args.markdown))
+    paired = format_paired(results, args.reference, markdown=args.markdown)
+    if paired:
+        print()
+        print(paired)
     if args.csv is not None:
         args.csv.parent.mkdir(parents=True, exist_ok=True)
         aggregate(results).to_csv(args.csv, index=False)
         print(f"wrote {args.csv}")
+    if args.paired_csv is not None:
+        args.paired_csv.parent.mkdir(parents=True, exist_ok=True)
+        paired_differences(results, args.reference).to_csv(args.paired_csv, index=False)
+        print(f"wrote {args.paired_csv}")
     return 0
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .report import mean_ci
+from .report import initial_state_values, is_enumerated, mean_ci
 from .tables import StudyResults
 
 #: Axis labels of grid keys (others: the key, with the unit its suffix names).
@@ -73,8 +73,26 @@ def _save(fig: Any, path: Path) -> list[Path]:
 
 
 def _ok(results: StudyResults) -> pd.DataFrame:
+    """The finished episodes' costs; a study that enumerates the decision's outcomes
+    gives one row per initial state, its cost the probability-weighted mean of its
+    outcomes' (the report's values)."""
     episodes = results.episodes
-    return episodes[(episodes["status"] == "ok") & episodes["closed_loop_cost"].notna()]
+    if not is_enumerated(episodes):
+        return episodes[(episodes["status"] == "ok") & episodes["closed_loop_cost"].notna()]
+    keys = ["scenario", "variant", "grid_index"]
+    keys += [k for k in results.grid_keys if k in episodes.columns]
+    rows = []
+    for values, group in episodes.groupby(keys, sort=False, dropna=False):
+        for seed, cost in initial_state_values(group, "closed_loop_cost").dropna().items():
+            rows.append({**dict(zip(keys, values, strict=True)), "seed": seed,
+                         "closed_loop_cost": cost})  # fmt: skip
+    return pd.DataFrame(rows, columns=[*keys, "seed", "closed_loop_cost"])
+
+
+def _over(results: StudyResults) -> str:
+    if is_enumerated(results.episodes):
+        return "seeds, outcomes probability-weighted"
+    return "seeds"
 
 
 def cost_vs_parameter(results: StudyResults, key: str, path: Path) -> list[Path]:
@@ -105,7 +123,7 @@ def cost_vs_parameter(results: StudyResults, key: str, path: Path) -> list[Path]
         ax.fill_between(x, mean - half, mean + half, color=colour, alpha=0.2, linewidth=0)
     ax.set_xlabel(axis_label(key))
     ax.set_ylabel(f"average {COST_LABEL}")
-    ax.set_title(f"{results.name}: mean and 95% confidence band over seeds", fontsize=9)
+    ax.set_title(f"{results.name}: mean and 95% confidence band over {_over(results)}", fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, title="planner", title_fontsize=8)
     fig.tight_layout()

@@ -1,8 +1,17 @@
 """Aggregates of a study: per scenario, planner variant and grid point.
 
 Means come with the half-width of their 95 % confidence interval (Student's t over the
-episodes, i.e. the seeds); counts are summed; solve times are the median of the
+initial states, i.e. the seeds); counts are summed; solve times are the median of the
 episodes' median and the 95th percentile of their p95.
+
+The value of one initial state (one seed at one grid point) is its episode's, or, in a
+study that enumerates the decision's outcomes, the probability-weighted mean of its
+outcomes' episodes: the exact expectation over the decision, given the initial state.
+
+Paired differences (:func:`paired_differences`) compare each variant with a reference
+variant on the same initial states (and the same draws or outcomes): the mean of the
+per-seed differences with its own 95 % interval, much narrower than the difference of
+two independent intervals when both planners meet the same hard and easy cases.
 """
 
 from __future__ import annotations
@@ -13,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from .studyfile import StudyError
 from .tables import StudyResults
 
 # Two-sided 95 % quantiles of Student's t for 1..30 degrees of freedom.
@@ -54,6 +64,51 @@ def mean_ci(values: pd.Series | Sequence[float]) -> tuple[float, float, int]:
     return mean, half, n
 
 
+#: How far the weights of an initial state's outcomes may sum from 1 (else one is missing).
+_WEIGHT_TOLERANCE = 1e-9
+
+
+def is_enumerated(table: pd.DataFrame) -> bool:
+    """Whether the episodes enumerate the decision's outcomes (a ``weight`` per row)."""
+    return "weight" in table.columns and bool(table["weight"].notna().any())
+
+
+def initial_state_values(group: pd.DataFrame, measure: str) -> pd.Series:
+    """A measure per initial state of one scenario × variant × grid point, by seed.
+
+    Sampled episodes: the value of each finished episode. Enumerated outcomes: per seed
+    ``sum_k w_k x_k / sum_k w_k`` over its outcomes' episodes, NaN (left out of means)
+    when one of them failed, is missing (the weights do not sum to 1) or has no value.
+
+    Args:
+        group: episode rows (``seed``, ``status``, the measure and, when enumerated,
+            ``weight``).
+        measure: the column.
+
+    Returns:
+        The values, indexed by seed (sampled: in the rows' order).
+    """
+    if measure not in group:
+        return pd.Series(dtype="float64")
+    if not is_enumerated(group):
+        ok = group[group["status"] == "ok"]
+        return pd.Series(
+            pd.to_numeric(ok[measure], errors="coerce").to_numpy(dtype=float),
+            index=ok["seed"].to_numpy(),
+            dtype="float64",
+        )
+    values = {}
+    for seed, outcomes in group.groupby("seed", sort=False):
+        x = pd.to_numeric(outcomes[measure], errors="coerce").to_numpy(dtype=float)
+        w = outcomes["weight"].to_numpy(dtype=float)
+        complete = (outcomes["status"] == "ok").all() and abs(w.sum() - 1.0) <= _WEIGHT_TOLERANCE
+        if complete and not np.isnan(x).any():
+            values[seed] = float(np.dot(w, x) / w.sum())
+        else:
+            values[seed] = math.nan
+    return pd.Series(values, dtype="float64")
+
+
 def group_columns(results: StudyResults) -> list[str]:
     """Columns that name an aggregate's group: scenario, variant, switches, grid point."""
     columns = ["scenario", "variant", "planner", "interaction", "fixed_probabilities"]
@@ -64,7 +119,8 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
     """One row per scenario × variant × grid point.
 
     Columns: the group columns, ``episodes``, ``failed_episodes``, for each measure
-    ``<measure>_mean``, ``<measure>_ci95``, ``<measure>_n``, ``collisions``,
+    ``<measure>_mean``, ``<measure>_ci95``, ``<measure>_n`` (over the initial states,
+    see :func:`initial_state_values`), ``collisions`` (episodes with one),
     ``red_light_violations``, ``solver_failures``, ``deadline_cuts`` (cycles the planning
     deadline cut, summed), ``solve_ms_median``, ``solve_ms_p95``.
     """
@@ -80,8 +136,7 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
         row["episodes"] = len(group)
         row["failed_episodes"] = int((group["status"] != "ok").sum())
         for measure in MEASURES:
-            column = ok[measure] if measure in ok else pd.Series(dtype="float64")
-            mean, half, n = mean_ci(column)
+            mean, half, n = mean_ci(initial_state_values(group, measure))
             row[f"{measure}_mean"], row[f"{measure}_ci95"], row[f"{measure}_n"] = mean, half, n
         row["collisions"] = _count(ok, "collision")
         row["red_light_violations"] = _count(ok, "red_light_violation")
@@ -107,15 +162,21 @@ def _quantile(table: pd.DataFrame, column: str, q: float) -> float:
     return float(values.quantile(q)) if len(values) else math.nan
 
 
-def format_report(results: StudyResults) -> str:
-    """The aggregate table as text, one line per scenario × variant × grid point."""
+def format_report(results: StudyResults, *, markdown: bool = False) -> str:
+    """The aggregate table as text (or Markdown), one line per scenario × variant × grid
+    point."""
     summary = aggregate(results)
     episodes = results.episodes
     failed = int((episodes["status"] != "ok").sum()) if len(episodes) else 0
+    over = (
+        "probability-weighted over the enumerated outcomes, then mean ± 95% CI over seeds"
+        if is_enumerated(episodes)
+        else "mean ± 95% CI over seeds"
+    )
     head = (
         f"study {results.name}: {len(episodes)} episodes ({failed} failed"
         + (f", {len(results.missing)} not run yet" if results.missing else "")
-        + "); mean ± 95% CI over seeds"
+        + f"); {over}"
     )
     if summary.empty:
         return head + "\n(no episodes)"
@@ -134,8 +195,22 @@ def format_report(results: StudyResults) -> str:
         cells += [str(row["solver_failures"])]
         cells.append(f"{_num(row['solve_ms_median'])}/{_num(row['solve_ms_p95'])}")
         lines.append(cells)
+    return head + "\n" + render_table(headings, lines, 2 + len(grid_keys), markdown=markdown)
+
+
+def render_table(
+    headings: Sequence[str],
+    lines: Sequence[Sequence[str]],
+    numeric_from: int,
+    *,
+    markdown: bool = False,
+) -> str:
+    """Columns aligned as text (numbers right-aligned from ``numeric_from`` on), or a
+    Markdown table."""
+    if markdown:
+        rule = ["---" if i < numeric_from else "---:" for i in range(len(headings))]
+        return "\n".join("| " + " | ".join(cells) + " |" for cells in (headings, rule, *lines))
     widths = [max(len(h), *(len(line[i]) for line in lines)) for i, h in enumerate(headings)]
-    numeric_from = 2 + len(grid_keys)
 
     def render(cells: Sequence[str]) -> str:
         return "  ".join(
@@ -143,9 +218,144 @@ def format_report(results: StudyResults) -> str:
             for i, (c, w) in enumerate(zip(cells, widths, strict=True))
         ).rstrip()
 
-    out = [head, render(headings), render(["-" * w for w in widths])]
+    out = [render(headings), render(["-" * w for w in widths])]
     out += [render(line) for line in lines]
     return "\n".join(out)
+
+
+# -- paired differences ---------------------------------------------------------------
+def variant_labels(results: StudyResults) -> list[str]:
+    """The study's planner variants, in study order (those with episodes)."""
+    present = list(dict.fromkeys(results.episodes["variant"].dropna()))
+    ordered = [v for v in results.meta.get("variants", []) if v in present]
+    return ordered + [v for v in present if v not in ordered]
+
+
+def reference_variant(results: StudyResults, reference: str | None = None) -> str:
+    """The variant the others are compared with.
+
+    Args:
+        results: the study's tables.
+        reference: a variant label (or, when one variant has it, a planner name);
+            ``None``: the first variant of planner ``branch``, else the first variant.
+
+    Raises:
+        StudyError: no such variant.
+    """
+    labels = variant_labels(results)
+    if not labels:
+        raise StudyError(results.directory, None, "no episodes to compare")
+    planners = {
+        label: str(planner)
+        for label, planner in zip(
+            results.episodes["variant"], results.episodes["planner"], strict=True
+        )
+    }
+    if reference is None:
+        return next((label for label in labels if planners.get(label) == "branch"), labels[0])
+    if reference in labels:
+        return reference
+    by_planner = [label for label in labels if planners.get(label) == reference]
+    by_case = [label for label in labels if label.lower() == reference.lower()]
+    for candidates in (by_case, by_planner):
+        if len(candidates) == 1:
+            return candidates[0]
+    raise StudyError(
+        results.directory,
+        "--reference",
+        f"no planner variant '{reference}' (variants: {', '.join(labels)})",
+    )
+
+
+def paired_differences(
+    results: StudyResults, reference: str | None = None, measure: str = "closed_loop_cost"
+) -> pd.DataFrame:
+    """Each variant minus the reference variant, paired on the same initial states.
+
+    Pairs are the seeds of a grid point both variants finished (the same initial state,
+    SUMO seed and decision draw; with enumerated outcomes, the same outcomes, each
+    variant's value its probability-weighted mean). The difference's mean comes with
+    the half-width of its 95 % interval, Student's t over the pairs.
+
+    Args:
+        results: the study's tables.
+        reference: see :func:`reference_variant`.
+        measure: the column compared (default: the closed-loop cost).
+
+    Returns:
+        One row per scenario × variant (other than the reference) × grid point: the
+        grid keys, ``variant``, ``reference``, ``pairs``, ``mean`` and ``reference_mean``
+        (over the pairs), ``difference_mean``, ``difference_ci95``.
+
+    Raises:
+        StudyError: an unknown reference.
+    """
+    ref = reference_variant(results, reference)
+    table = results.episodes
+    grid_keys = [k for k in results.grid_keys if k in table.columns]
+    columns = ["scenario", *grid_keys, "variant", "reference", "pairs", "mean", "reference_mean",
+               "difference_mean", "difference_ci95"]  # fmt: skip
+    values: dict[tuple[str, int, str], pd.Series] = {}
+    points: dict[tuple[str, int], dict[str, object]] = {}
+    for (scenario, grid_index, variant), group in table.groupby(
+        ["scenario", "grid_index", "variant"], sort=False
+    ):
+        values[(scenario, grid_index, variant)] = initial_state_values(group, measure)
+        points.setdefault((scenario, grid_index), {k: group[k].iloc[0] for k in grid_keys})
+    rows = []
+    for variant in variant_labels(results):
+        if variant == ref:
+            continue
+        for (scenario, grid_index), shown in points.items():
+            mine = values.get((scenario, grid_index, variant))
+            theirs = values.get((scenario, grid_index, ref))
+            if mine is None or theirs is None:
+                continue
+            pairs = pd.concat([mine.rename("x"), theirs.rename("r")], axis=1, join="inner")
+            pairs = pairs.dropna()
+            mean, half, n = mean_ci(pairs["x"] - pairs["r"])
+            rows.append(
+                {
+                    "scenario": scenario,
+                    **shown,
+                    "variant": variant,
+                    "reference": ref,
+                    "pairs": n,
+                    "mean": float(pairs["x"].mean()) if n else math.nan,
+                    "reference_mean": float(pairs["r"].mean()) if n else math.nan,
+                    "difference_mean": mean,
+                    "difference_ci95": half,
+                }
+            )
+    return pd.DataFrame(rows, columns=columns)
+
+
+def format_paired(
+    results: StudyResults, reference: str | None = None, *, markdown: bool = False
+) -> str:
+    """The paired differences of the closed-loop cost as text (or Markdown); empty
+    with fewer than two variants."""
+    if len(variant_labels(results)) < 2:
+        return ""
+    table = paired_differences(results, reference)
+    ref = reference_variant(results, reference)
+    pairs = "seeds, every outcome weighted" if is_enumerated(results.episodes) else "seeds"
+    head = (
+        f"paired differences of the closed-loop cost, variant - {ref} over the same "
+        f"{pairs}: mean ± 95% CI (Student's t over the pairs); < 0: cheaper than {ref}"
+    )
+    if table.empty:
+        return head + "\n(no pairs)"
+    grid_keys = [k for k in results.grid_keys if k in table.columns]
+    headings = ["scenario", "variant", *grid_keys, "pairs", "cost", f"{ref} cost", "difference"]
+    lines = []
+    for _, row in table.iterrows():
+        cells = [str(row["scenario"]), str(row["variant"])]
+        cells += [_cell(row[k]) for k in grid_keys]
+        cells += [str(row["pairs"]), _num(row["mean"]), _num(row["reference_mean"])]
+        cells.append(_pm(row["difference_mean"], row["difference_ci95"]))
+        lines.append(cells)
+    return head + "\n" + render_table(headings, lines, 2 + len(grid_keys), markdown=markdown)
 
 
 def _cell(value: object) -> str:
