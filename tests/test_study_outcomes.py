@@ -5,6 +5,7 @@ the refusal for the crossing kind, and one small enumerated study run end to end
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections import Counter
 from pathlib import Path
@@ -318,3 +319,7 @@ def test_a_small_enumerated_study_runs_each_outcome_with_its_weight(
     assert list(paired["pairs"]) == [2, 2] and (paired["difference_mean"] == 0.0).all()
     assert main(["report", str(out), "--reference", "nope"]) == 2
     assert "--reference: no planner variant 'nope'" in capsys.readouterr().err
+    if importlib.util.find_spec("matplotlib") is not None:  # cost and paired panels
+        assert main(["figures", str(out), "--out", str(tmp_path / "figures")]) == 0
+        names = sorted(p.name for p in (tmp_path / "figures").iterdir())
+        assert names == ["light_outcomes_cost_vs_p_red.pdf", "light_outcomes_cost_vs_p_red.png"]

@@ -2,7 +2,7 @@
 
 - :func:`cost_vs_parameter`: the average closed-loop cost against one numeric grid key
   (the paper's cost against the red-light probability) per planner variant, with 95 %
-  confidence bands;
+  confidence bands, and below it each variant's paired difference from a reference;
 - :func:`cost_per_variant`: box plots of the cost per planner variant, grouped by grid
   point, with the means marked;
 - :func:`study_figures`: the right one(s) for a study directory;
@@ -21,7 +21,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .report import initial_state_values, is_enumerated, mean_ci
+from .report import (
+    initial_state_values,
+    is_enumerated,
+    mean_ci,
+    paired_differences,
+    reference_variant,
+)
 from .tables import StudyResults
 
 #: Axis labels of grid keys (others: the key, with the unit its suffix names).
@@ -95,37 +101,64 @@ def _over(results: StudyResults) -> str:
     return "seeds"
 
 
-def cost_vs_parameter(results: StudyResults, key: str, path: Path) -> list[Path]:
-    """Average closed-loop cost against a numeric grid key, one line per variant.
+def cost_vs_parameter(
+    results: StudyResults, key: str, path: Path, reference: str | None = None
+) -> list[Path]:
+    """Average closed-loop cost against a numeric grid key, one line per variant; with
+    several variants, below it each variant's paired difference from the reference.
 
     Args:
         results: the study's tables.
         key: the grid key on the x axis (e.g. ``decision.p_red``).
         path: output file (``.png``; a ``.pdf`` is written beside it).
+        reference: the variant of the lower panel's zero line (see
+            :func:`~sumo_branch.study.report.reference_variant`).
 
     Returns:
         The files written.
     """
     plt = _pyplot()
     ok = _ok(results)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for index, ((scenario, variant), group) in enumerate(
-        ok.groupby(["scenario", "variant"], sort=False)
-    ):
+    groups = list(ok.groupby(["scenario", "variant"], sort=False))
+    paired = len(groups) > 1 and ok["scenario"].nunique() == 1
+    if paired:
+        fig, (ax, below) = plt.subplots(
+            2, 1, figsize=(6.4, 6.6), sharex=True, gridspec_kw={"height_ratios": [3, 2]}
+        )
+    else:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    colours = {}
+    for index, ((scenario, variant), group) in enumerate(groups):
         points = []
         for x, at_x in group.groupby(key, sort=True):
             mean, half, _ = mean_ci(at_x["closed_loop_cost"])
             points.append((float(x), mean, 0.0 if math.isnan(half) else half))
         x, mean, half = (np.array(v) for v in zip(*points, strict=True))
-        colour = _PALETTE[index % len(_PALETTE)]
+        colour = colours[variant] = _PALETTE[index % len(_PALETTE)]
         label = variant if ok["scenario"].nunique() == 1 else f"{scenario}: {variant}"
         ax.plot(x, mean, "o-", color=colour, label=label, markersize=4)
         ax.fill_between(x, mean - half, mean + half, color=colour, alpha=0.2, linewidth=0)
-    ax.set_xlabel(axis_label(key))
     ax.set_ylabel(f"average {COST_LABEL}")
-    ax.set_title(f"{results.name}: mean and 95% confidence band over {_over(results)}", fontsize=9)
+    ax.set_title(f"{results.name}: mean, 95% band over {_over(results)}", fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, title="planner", title_fontsize=8)
+    if paired:
+        ref = reference_variant(results, reference)
+        table = paired_differences(results, ref)
+        below.axhline(0.0, color=colours.get(ref, "black"), linewidth=1.2, label=ref)
+        for variant, rows in table.groupby("variant", sort=False):
+            rows = rows.sort_values(key)
+            x = rows[key].to_numpy(dtype=float)
+            mean = rows["difference_mean"].to_numpy(dtype=float)
+            half = np.nan_to_num(rows["difference_ci95"].to_numpy(dtype=float))
+            colour = colours.get(variant, "gray")
+            below.plot(x, mean, "o-", color=colour, label=variant, markersize=3)
+            below.fill_between(x, mean - half, mean + half, color=colour, alpha=0.2, linewidth=0)
+        below.set_ylabel(f"cost - {ref}'s, paired [-]", fontsize=9)
+        below.set_title(f"paired difference from {ref} (same initial states), 95% CI", fontsize=9)
+        below.grid(True, alpha=0.3)
+        ax = below
+    ax.set_xlabel(axis_label(key))
     fig.tight_layout()
     return _save(fig, path)
 
