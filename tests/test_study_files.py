@@ -36,7 +36,8 @@ def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
 def test_shipped_studies_load_and_plan() -> None:
     expected = {
         "smoke": 6,
-        "traffic_light_probabilities": 4 * 11 * 20,
+        # both colours at the 9 inner values of p_red, one at 0 and 1
+        "traffic_light_probabilities": 4 * (9 * 2 + 2) * 20,
         "merge_driver_types": 5 * 4 * 10,
         "intersection_assertiveness": 4 * 3 * 10,
     }
