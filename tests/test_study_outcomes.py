@@ -313,6 +313,7 @@ def test_a_small_enumerated_study_runs_each_outcome_with_its_weight(
     assert main(["report", str(out), "--markdown", "--paired-csv", str(paired_csv)]) == 0
     report = capsys.readouterr().out
     assert "probability-weighted over the enumerated outcomes" in report
+    assert "| traffic_light | idm | 0.4 | 4 | 0 | 2 |" in report  # episodes, failed, seeds
     assert "| traffic_light | idm again | 0.4 | 2 |" in report
     paired = pd.read_csv(paired_csv)
     # the same planner twice: every pair's difference is 0 (deterministic episodes)

@@ -1,4 +1,5 @@
-"""Plan: expand a study into episode specs, one per scenario × variant × grid point × seed.
+"""Plan: expand a study into episode specs, one per scenario × variant × grid point × seed
+(× outcome of the decision, when the study enumerates them).
 
 A spec holds everything a worker needs to run the episode and everything its table row
 shows about it, so it can be run anywhere (a local worker process, a Ray node) and

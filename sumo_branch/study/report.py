@@ -181,7 +181,9 @@ def format_report(results: StudyResults, *, markdown: bool = False) -> str:
     if summary.empty:
         return head + "\n(no episodes)"
     grid_keys = [k for k in results.grid_keys if k in summary.columns]
+    enumerated = is_enumerated(episodes)
     headings = ["scenario", "variant", *grid_keys, "n", "failed"]
+    headings += ["seeds"] if enumerated else []  # initial states with every outcome finished
     headings += [f"{name}" + (f" [{unit}]" if unit else "") for name, unit in MEASURES.values()]
     headings += ["collisions", "red-light", "solver fail", "solve ms med/p95"]
     lines = []
@@ -189,6 +191,7 @@ def format_report(results: StudyResults, *, markdown: bool = False) -> str:
         cells = [str(row["scenario"]), str(row["variant"])]
         cells += [_cell(row[k]) for k in grid_keys]
         cells += [str(row["episodes"]), str(row["failed_episodes"])]
+        cells += [str(row["closed_loop_cost_n"])] if enumerated else []
         for measure in MEASURES:
             cells.append(_pm(row[f"{measure}_mean"], row[f"{measure}_ci95"]))
         cells += [str(row["collisions"]), str(row["red_light_violations"])]
