@@ -168,6 +168,14 @@ planners = ["idm"]
         load_study_file(write(tmp_path, text.replace('"enumerate"', '"all"')))
 
 
+def test_an_invalid_decision_at_a_grid_point_names_it(tmp_path: Path) -> None:
+    path = write(tmp_path, LIGHT.replace("[0.0, 0.25, 1.0]", "[0.0, 1.5]"))
+    with pytest.raises(StudyError) as caught:
+        plan_study(load_study_file(path, check_planners=False))
+    assert (caught.value.file, caught.value.field) == (str(path), "grid point 1")
+    assert caught.value.reason.startswith("decision.p_red: Input should be less than or equal")
+
+
 # -- weighted means and paired differences on hand-made rows -----------------------------
 def _row(variant: str, seed: int, cost: float | None, **extra: object) -> dict[str, object]:
     return {
