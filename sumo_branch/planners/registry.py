@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 from .base import Planner
 from .idm import IdmPlanner
+from .mpc.joint_planner import JointTreeMpcPlanner
 from .mpc.planner import TreeMpcPlanner
 from .mpc.variants import CONFIGS, DESCRIPTIONS
 
@@ -23,7 +24,9 @@ PlannerFactory = Callable[["Scenario"], Planner]
 def _tree_planner(name: str) -> PlannerFactory:
     config = CONFIGS[name]
 
-    def make(scenario: Scenario) -> TreeMpcPlanner:
+    def make(scenario: Scenario) -> Planner:
+        if scenario.n_humans > 1:  # the joint tree over several deciding HVs
+            return JointTreeMpcPlanner(scenario, config)
         return TreeMpcPlanner(scenario, config)
 
     return make
