@@ -188,11 +188,16 @@ def _format_summary(summary: dict[str, Any]) -> str:
     safe = not (summary["collision"] or summary["red_light_violation"])
     lines = [
         f"scenario {summary['scenario']}  planner {summary['planner']}  seed {summary['seed']}",
-        f"  HV decision        {summary['hv_decision'] or '-'}"
-        + (
-            f" (P_cross {summary['p_cross_at_branch']:.3f})"
-            if summary.get("p_cross_at_branch") is not None
-            else ""
+        (
+            "  HV decisions       "
+            + ", ".join(f"{k} {v or '-'}" for k, v in summary["hv_decisions"].items())
+            if summary.get("hv_decisions")
+            else f"  HV decision        {summary['hv_decision'] or '-'}"
+            + (
+                f" (P_cross {summary['p_cross_at_branch']:.3f})"
+                if summary.get("p_cross_at_branch") is not None
+                else ""
+            )
         ),
         f"  safety             {'safe' if safe else 'UNSAFE'}: collision "
         f"{'yes' if summary['collision'] else 'no'}, red-light violation "

@@ -3,7 +3,8 @@
 ``plan_figure`` draws the paper's single-cycle views: the planned AV and predicted HV
 velocity profiles per branch, and (with an HV) the path lengths relative to the HV's
 reference branch (``keep`` at the merge), with the instants each vehicle crosses its
-conflict point marked.
+conflict point marked. With several HVs it draws every scenario's AV plan and each HV's
+predicted path in the conflict frame.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ def plan_figure(plan: Plan, title: str = "", reference_policy: str = "keep") -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if any(b.humans for b in plan.branches):
+        return _joint_plan_figure(plan, title)
     has_hv = any(b.hv is not None for b in plan.branches)
     rows = 2 if has_hv else 1
     fig, axes = plt.subplots(rows, 1, figsize=(7.0, 3.2 * rows), sharex=True, squeeze=False)
@@ -81,6 +84,60 @@ def plan_figure(plan: Plan, title: str = "", reference_policy: str = "keep") -> 
         ax_s.set_title(
             "solid: AV plan, dashed: HV prediction, o: conflict point crossed", fontsize=8
         )
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+#: Colours of the HVs in a plan over several (by their order in the scenario).
+HUMAN_COLOURS = ("#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2")
+
+
+def _joint_plan_figure(plan: Plan, title: str) -> Any:
+    """A plan over several HVs: per scenario (branch) the AV's planned path and speed,
+    and each HV's predicted path, in the conflict frame (``xi = 0``: the conflict point).
+
+    Line widths follow the scenarios' probabilities; the AV's colour is the scenario's,
+    each HV has one colour (dashed).
+    """
+    import matplotlib.pyplot as plt
+
+    fig, (ax_s, ax_v) = plt.subplots(2, 1, figsize=(8.0, 7.0), sharex=True)
+    cmap = plt.get_cmap("viridis")
+    n = len(plan.branches)
+    ids = [h.vehicle_id for h in plan.branches[0].humans]
+    for index, branch in enumerate(plan.branches):
+        colour = cmap(index / max(n - 1, 1))
+        width = 0.8 + 3.0 * branch.probability
+        label = f"{branch.policy} (P={branch.probability:.2f}, {branch.order})"
+        ax_s.plot(branch.av.t_s, branch.av.xi_m, "-", color=colour, lw=width, label=label)
+        ax_v.plot(branch.av.t_s, branch.av.v_mps, "-", color=colour, lw=width)
+        for i, human in enumerate(branch.humans):
+            if not human.present:
+                continue
+            hv = human.trajectory
+            ax_s.plot(
+                hv.t_s,
+                hv.xi_m,
+                "--",
+                color=HUMAN_COLOURS[i % len(HUMAN_COLOURS)],
+                lw=0.6 + 1.5 * branch.probability,
+                alpha=0.7,
+                label=f"HV {human.vehicle_id}" if index == 0 else None,
+            )
+    ax_s.axhline(0.0, color="0.4", lw=0.8, ls=":")
+    ax_s.set_ylabel("path length to the conflict point [m]")
+    ax_s.set_title(
+        f"solid: AV plan per scenario ({n} of them), dashed: HVs {', '.join(ids)}; "
+        "dotted: conflict point",
+        fontsize=8,
+    )
+    ax_s.grid(True, alpha=0.3)
+    ax_s.legend(fontsize=6, ncol=2, loc="upper left")
+    ax_v.set_xlabel("time [s]")
+    ax_v.set_ylabel("AV velocity [m/s]")
+    ax_v.grid(True, alpha=0.3)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -10,10 +10,11 @@ identified all scenarios share one input, once everybody is, each has its own. W
 HV this is :class:`~sumo_branch.tree.ScenarioTree`'s root, observation window and
 children (``tests/test_joint_tree.py`` checks the masks agree).
 
-At most ``max_scenarios`` are kept: the most probable, renormalised — except that every
-policy of every HV stays in at least one kept scenario (the most probable one that has
-it replaces the least probable kept one that no coverage needs), so the AV's plan always
-has a branch that is safe against each HV's each policy. What guards the dropped
+At most ``max_scenarios`` are kept, renormalised: the most probable — except that every
+policy of every HV stays in at least one kept scenario where the slots allow (chosen
+greedily, see :func:`_with_coverage`; with the merge's priors the 8 most probable of 27
+already cover every pair), so the AV's plan always has a branch that is safe against
+each HV's each policy. What guards the dropped
 combinations beyond that: re-planning every period, and the tree shrinking to the
 realised modes as the HVs are identified.
 
@@ -197,23 +198,37 @@ def _with_coverage(
     humans: tuple[HumanModes, ...],
     max_scenarios: int,
 ) -> list[int]:
-    """The ``max_scenarios`` most probable scenarios, swapped so that each HV's each mode
-    appears in one (as far as ``max_scenarios`` allows)."""
-    kept = order[:max_scenarios]
-    needed = [(i, m) for i, h in enumerate(humans) for m in range(len(h.modes))]
-    for i, m in needed:
-        if any(every[c][i] == m for c in kept):
-            continue
-        candidate = next(c for c in order if every[c][i] == m)
+    """The ``max_scenarios`` scenarios to keep: the most probable, if they cover every HV's
+    every policy; else the most probable one, then (greedily) the scenario adding the most
+    uncovered (HV, policy) pairs — the most probable among equals
+    — until every HV's every policy is in one or the slots run out, then the most probable
+    of the rest.
 
-        def needed_by(c: int, others: list[int]) -> bool:
-            return any(
-                all(every[o][i2] != every[c][i2] for o in others if o != c)
-                for i2 in range(len(humans))
-            )
-
-        for victim in reversed(kept):
-            if not needed_by(victim, kept):
-                kept[kept.index(victim)] = candidate
-                break
+    Args:
+        order: scenario indices, most probable first.
+        every: every scenario's mode indices.
+        humans: the HVs.
+        max_scenarios: how many to keep.
+    """
+    pairs = {(i, m) for i, h in enumerate(humans) for m in range(len(h.modes))}
+    top = order[:max_scenarios]
+    if all(any(every[c][i] == m for c in top) for i, m in pairs):
+        return top  # the most probable already cover every pair
+    kept = [order[0]]
+    uncovered = pairs - set(enumerate(every[order[0]]))
+    rank = {c: r for r, c in enumerate(order)}
+    while uncovered and len(kept) < max_scenarios:
+        best = max(
+            (c for c in order if c not in kept),
+            key=lambda c: (len(uncovered & set(enumerate(every[c]))), -rank[c]),
+        )
+        if not uncovered & set(enumerate(every[best])):
+            break
+        kept.append(best)
+        uncovered -= set(enumerate(every[best]))
+    for c in order:
+        if len(kept) >= max_scenarios:
+            break
+        if c not in kept:
+            kept.append(c)
     return kept

@@ -1,0 +1,139 @@
+"""The tree over several HVs (issue 13): its masks against the one-HV tree and by hand,
+plans checked against the stream's rules, and closed loops over random streams."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sumo_branch.cosim import run_episode
+from sumo_branch.joint_tree import HumanModes, JointTree
+from sumo_branch.kinds.safety import AHEAD
+from sumo_branch.planners.registry import make_planner
+from sumo_branch.scenario import load_scenario
+from sumo_branch.tree import ScenarioTree
+
+N = 12
+TYPES = ("fast", "keep", "slow")
+PRIOR = np.array([0.3, 0.4, 0.3])
+
+
+def _representative(tree: ScenarioTree) -> np.ndarray:
+    """The one-HV tree's ties as representatives: the anchor where tied, else itself."""
+    own = np.broadcast_to(np.arange(tree.n_branches), tree.tied.shape)
+    return np.where(tree.tied, tree.anchor, own)
+
+
+@pytest.mark.parametrize(
+    ("k_branch", "k_known", "single"),
+    [(5, 8, ScenarioTree.before(TYPES, N, 5, 3, PRIOR)), (0, 2, None)],
+)
+def test_the_joint_tree_of_one_hv_is_the_scenario_tree(
+    k_branch: int, k_known: int, single: ScenarioTree | None
+) -> None:
+    if single is None:
+        single = ScenarioTree.observing(TYPES, N, 2, PRIOR)
+    joint = JointTree.build([HumanModes("h", TYPES, PRIOR, k_branch, k_known)], N, 8)
+    # the joint tree orders scenarios by probability: map them onto the branches
+    order = [TYPES.index(joint.modes(s)[0]) for s in range(joint.n_columns)]
+    assert sorted(order) == [0, 1, 2]
+    np.testing.assert_allclose(joint.probability, PRIOR[order])
+    np.testing.assert_array_equal(joint.hv_before[:, :, 0], single.hv_before[:, order])
+    # the same steps tied, all to one shared input (the anchor differs: the most
+    # probable branch here, the first one there)
+    tied = joint.representative != np.arange(joint.n_columns)[None, :]
+    np.testing.assert_array_equal(tied.sum(axis=1), single.tied.sum(axis=1))
+    np.testing.assert_array_equal(tied.any(axis=1), single.tied.any(axis=1))
+    assert set(np.unique(joint.representative[tied])) <= {0}
+    shared = _representative(single)
+    assert (shared[single.tied.any(axis=1)] == single.anchor).all()
+
+
+def test_two_hvs_tie_by_what_is_identified_by_hand() -> None:
+    first = HumanModes("a", ("x", "y"), np.array([0.6, 0.4]), k_branch=1, k_known=3)
+    second = HumanModes("b", ("u", "v"), np.array([0.7, 0.3]), k_branch=4, k_known=6)
+    tree = JointTree.build([first, second], N, 8)
+    assert [tree.label(s) for s in range(4)] == ["x/u", "y/u", "x/v", "y/v"]
+    np.testing.assert_allclose(tree.probability, [0.42, 0.28, 0.18, 0.12])
+    rep = tree.representative
+    assert (rep[:3] == 0).all()  # nobody identified: one input
+    # a identified from step 3: x/* share x/u's input, y/* share y/u's
+    np.testing.assert_array_equal(rep[3:6], np.tile([0, 1, 0, 1], (3, 1)))
+    np.testing.assert_array_equal(rep[6:], np.tile([0, 1, 2, 3], (N - 6, 1)))
+    assert tree.hv_before[:, 0, 0].sum() == 1 and tree.hv_before[:, 0, 1].sum() == 4
+    robust = JointTree.build([first, second], N, 8, tie_all=True)
+    assert (robust.representative == 0).all()
+
+
+def test_kept_scenarios_cover_every_policy_of_every_hv() -> None:
+    humans = [HumanModes(f"h{i}", TYPES, PRIOR, 2 + i, 5 + i) for i in range(3)]
+    tree = JointTree.build(humans, N, 3)
+    assert tree.n_columns == 3 and tree.dropped == 24
+    for i in range(3):
+        assert {tree.modes(s)[i] for s in range(3)} == set(TYPES)
+    np.testing.assert_allclose(tree.probability.sum(), 1.0)
+    padded = tree.padded(4)
+    assert padded.n_columns == 4 and padded.probability[3] == 0.0
+    assert (padded.representative[:, 3] == 0).all()
+
+
+@pytest.fixture(scope="module")
+def stream_plan():  # type: ignore[no-untyped-def]
+    """The plan at 2.0 s of the whole tree, searched without a deadline (the cycles
+    before it at the default one, so that the fixture takes seconds, not minutes)."""
+    scenario = load_scenario("merge_stream")
+    planner = make_planner("branch", scenario)
+    plans = {}
+
+    def exhaustive_next(observation, plan):  # type: ignore[no-untyped-def]
+        plans[round(observation.t_s, 1)] = plan
+        if observation.t_s >= 1.7:
+            planner.deadline_ms = float("inf")
+
+    run_episode(scenario, planner, stop_at_s=2.15, on_plan=exhaustive_next, record_plans=False)
+    return scenario, plans[2.0]
+
+
+@pytest.mark.sumo
+def test_a_stream_plan_shares_its_first_input_and_keeps_each_gap(stream_plan) -> None:  # type: ignore[no-untyped-def]
+    scenario, plan = stream_plan
+    assert not plan.fallback, plan.status
+    branches = plan.branches
+    assert len(branches) >= 2
+    assert sum(b.probability for b in branches) == pytest.approx(1.0)
+    assert len({tuple(b.policy.split("/")) for b in branches}) == len(branches)
+    first = branches[0].av.u_mps2[0]
+    geometry_d = scenario.settings.planner.d_safe_m
+    length_a = scenario.settings.ego.length_m
+    for branch in branches:
+        assert branch.av.u_mps2[0] == pytest.approx(first, abs=1e-6)
+        k = branch.tied_steps
+        np.testing.assert_allclose(branch.av.u_mps2[:k], branches[0].av.u_mps2[:k], atol=1e-5)
+        xi_a = branch.av.xi_m
+        ahead = [h for h in branch.humans if h.order == AHEAD]
+        behind = [h for h in branch.humans if h.order != AHEAD]
+        for human in behind:  # the AV stays d_safe behind every HV ahead of its gap
+            length = scenario.humans[
+                [h.vehicle_id for h in scenario.humans].index(human.vehicle_id)
+            ].settings.length_m
+            limit = np.maximum(0.0, human.trajectory.xi_m - length - geometry_d)
+            assert np.all(xi_a <= limit + 1e-3), (branch.policy, human.vehicle_id)
+        for human in ahead[:1]:  # and its gap's follower d_safe behind the AV
+            limit = np.maximum(0.0, xi_a - length_a - geometry_d)
+            assert np.all(human.trajectory.xi_m <= limit + 1e-3), (branch.policy, human.vehicle_id)
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+@pytest.mark.parametrize("planner_name", ["branch", "robust", "contingency", "prescient", "idm"])
+def test_random_streams_are_collision_free(planner_name: str) -> None:
+    """Random initial states, gaps and decisions per seed, at the default deadline."""
+    base = load_scenario("merge_stream", **{"planner.name": planner_name})
+    for seed in range(5):
+        scenario = base.with_random_initial(seed)
+        planner = make_planner(planner_name, scenario)  # NLPs are shared per process
+        summary = run_episode(scenario, planner, seed=seed, record_plans=False).summary
+        assert not summary["collision"], (seed, summary)
+        assert summary["min_gap_m"] is None or summary["min_gap_m"] > 0.0, (seed, summary)
+        assert summary["min_hv_gap_m"] > 0.0, (seed, summary)
+        assert summary["fallbacks"] <= 5, (seed, summary["fallbacks"])
