@@ -831,6 +831,15 @@ def _check_steps(path: Path, settings: ScenarioFile) -> None:
         raise ScenarioError(path, "duration_s", "shorter than one step")
 
 
+def build_scenario(path: Path, data: dict[str, Any]) -> Scenario:
+    """Validate settings given as a dict (as if read from ``path``) into a scenario.
+
+    Raises:
+        ScenarioError: the file, the field and the reason when anything is wrong.
+    """
+    return _build(path, data)
+
+
 def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     """Load and validate a scenario.
 

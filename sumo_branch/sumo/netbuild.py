@@ -46,7 +46,14 @@ __all__ = [
 NETWORKS_DIR: Path = Path(__file__).resolve().parents[2] / "networks"
 
 #: Names of the shipped networks.
-NETWORK_NAMES: tuple[str, ...] = ("merge", "intersection", "traffic_light", "grid", "osm")
+NETWORK_NAMES: tuple[str, ...] = (
+    "merge",
+    "intersection",
+    "intersection_two_way",
+    "traffic_light",
+    "grid",
+    "osm",
+)
 
 #: Configuration suffix -> the SUMO tool that reads it.
 _TOOLS: dict[str, str] = {".netccfg": "netconvert", ".netgcfg": "netgenerate"}

@@ -1,0 +1,155 @@
+"""Planning time against the number of HVs: merge streams of 1-5 deciding HVs.
+
+For each N the stream is ``scenarios/merge_stream.toml`` with N HVs 25 m apart (the
+first N of its three, more appended behind the tail). Two runs per N and seed:
+
+- at the default deadline (100 ms), the whole episode: the closed-loop cost, collisions,
+  fallbacks, cycles the deadline cut, and the cycle times (median, p95, max);
+- without a deadline (``inf``, the whole tree searched every cycle), the first
+  ``--inf-until`` seconds (the cycles before the HVs decide, the hardest): the cycle
+  times and the number of NLP solves per cycle, i.e. what the search costs as N grows.
+
+With N = 1 the one-HV planner runs (its exact search with bounds). A calibration time
+(one fixed Ipopt solve, :func:`benchmarks.bench.calibrate`) is recorded
+so that runs on different hosts compare by ratio. Run it with nothing else on the
+machine::
+
+    PYTHONPATH=. python -m benchmarks.multi_hv --out docs/benchmark/multi_hv.json --markdown
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sumo_branch.cosim import run_episode
+from sumo_branch.planners.registry import make_planner
+from sumo_branch.scenario import Scenario, build_scenario, load_scenario
+
+#: Spacing of the HVs appended behind the shipped stream's tail [m].
+SPACING_M = 25.0
+
+
+def stream(n_humans: int, deadline_ms: float) -> Scenario:
+    """``merge_stream`` with ``n_humans`` HVs (1-5) at the given deadline [ms]."""
+    base = load_scenario("merge_stream")
+    humans = [h.model_dump() for h in base.settings.humans]
+    while len(humans) < n_humans:
+        tail = dict(humans[-1])
+        tail["depart_pos_m"] = tail["depart_pos_m"] - SPACING_M
+        tail["id"] = None
+        humans.append(tail)
+    data = base.settings.model_dump()
+    data["humans"] = humans[:n_humans]
+    data["initial"] = {}
+    data["planner"]["deadline_ms"] = deadline_ms
+    return build_scenario(base.file, data)
+
+
+def _times(plans: list[Any]) -> dict[str, float]:
+    ms = np.array([p.solve_ms for _, p in plans])
+    return {
+        "median_ms": float(np.median(ms)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "max_ms": float(ms.max()),
+    }
+
+
+def measure(n_humans: int, seed: int, inf_until_s: float) -> dict[str, Any]:
+    """The two runs of one N and seed (see the module docstring)."""
+    row: dict[str, Any] = {"n_humans": n_humans, "seed": seed}
+    scenario = stream(n_humans, 100.0)
+    planner = make_planner("branch", scenario)
+    result = run_episode(scenario, planner, seed=seed, record_plans=False)
+    summary = result.summary
+    row["deadline"] = {
+        "cost": summary["closed_loop_cost"],
+        "collision": summary["collision"],
+        "fallbacks": summary["fallbacks"],
+        "deadline_cuts": sum(1 for _, p in result.plans if p.info.get("deadline_cut")),
+        "cycles": len(result.plans),
+        "over_deadline": sum(1 for _, p in result.plans if p.solve_ms > 100.0),
+        **_times(result.plans),
+    }
+    scenario = stream(n_humans, math.inf)
+    planner = make_planner("branch", scenario)
+    result = run_episode(scenario, planner, seed=seed, record_plans=False, stop_at_s=inf_until_s)
+    solves = [len(p.info.get("combinations", [])) for _, p in result.plans]
+    row["inf"] = {
+        "cycles": len(result.plans),
+        "scenarios_max": max(int(p.info.get("scenarios", 1) or 1) for _, p in result.plans),
+        "solves_median": float(np.median(solves)),
+        **_times(result.plans),
+    }
+    return row
+
+
+def calibration_ms() -> float:
+    """The benchmark's calibration: one fixed Ipopt solve [ms] (median of 5)."""
+    from benchmarks.bench import calibrate
+
+    return float(calibrate()["ms"])
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    """The README table: one line per N (means over seeds, max of maxima)."""
+    lines = [
+        "| HVs | cost (100 ms) | collisions | fallbacks | cut cycles | median / p95 / max [ms] "
+        "| no deadline, first seconds: median / max [ms], solves per cycle |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in sorted({r["n_humans"] for r in rows}):
+        group = [r for r in rows if r["n_humans"] == n]
+        d = [r["deadline"] for r in group]
+        i = [r["inf"] for r in group]
+        lines.append(
+            f"| {n} | {np.mean([x['cost'] for x in d]):.2f} | "
+            f"{sum(x['collision'] for x in d)} | {sum(x['fallbacks'] for x in d)} | "
+            f"{sum(x['deadline_cuts'] for x in d)} / {sum(x['cycles'] for x in d)} | "
+            f"{np.median([x['median_ms'] for x in d]):.1f} / "
+            f"{max(x['p95_ms'] for x in d):.0f} / {max(x['max_ms'] for x in d):.0f} | "
+            f"{np.median([x['median_ms'] for x in i]):.0f} / {max(x['max_ms'] for x in i):.0f}, "
+            f"{np.median([x['solves_median'] for x in i]):.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--humans", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--inf-until", type=float, default=2.0, help="[s] of the inf run")
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--markdown", action="store_true")
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    calibration = calibration_ms()
+    rows = []
+    for n in args.humans:
+        for seed in range(args.seeds):
+            rows.append(measure(n, seed, args.inf_until))
+            print(json.dumps(rows[-1]), flush=True)
+    document = {
+        "calibration_ms": calibration,
+        "host": platform.node(),
+        "python": platform.python_version(),
+        "wall_s": time.perf_counter() - start,
+        "rows": rows,
+    }
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(document, indent=1) + "\n")
+    if args.markdown:
+        print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
