@@ -48,7 +48,15 @@ from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, P
 from .deadline import Budget
 from .joint_problem import DRIVER_FIELDS, JointPrediction, JointProblem, JointSpec, joint_problem
 from .planner import TreeMpcConfig
-from .solver import IPOPT, SQP, STOPPED_STATUS, NlpResult, SolverSettings, set_wall_deadline
+from .solver import (
+    IPOPT,
+    SQP,
+    SQP_QUICK,
+    STOPPED_STATUS,
+    NlpResult,
+    SolverSettings,
+    set_wall_deadline,
+)
 from .variants import CONTINGENCY_WEIGHT
 
 #: Where an absent HV is put in the fixed trajectories (its rows are off) [m].
@@ -131,6 +139,10 @@ class JointTreeMpcPlanner:
         self._last_options: dict[tuple[str, ...], Option] = {}
         self._frozen: dict[int, np.ndarray] = {}
         self._solve_ms: dict[int, float] = {}
+        # the last measured time of the whole tree's rollouts (_cycle) [ms]
+        self._rollout_ms = 0.0
+        # the last measured time of one SQP iteration (one QP) per tree size [ms]
+        self._qp_ms: dict[int, float] = {}
         self._incumbent_options: tuple[Option, ...] | None = None
         self._incumbent_cost = math.inf
         #: the tree sizes with a built NLP: powers of two up to max_scenarios (a tree is
@@ -139,8 +151,8 @@ class JointTreeMpcPlanner:
         self.sizes = [n for n in self.sizes if n <= self.max_scenarios]
         for size in self.sizes:
             problem = self.problem(size)
-            problem.solver(SQP)
-            problem.solver(IPOPT)
+            for method in (SQP, SQP_QUICK, IPOPT):
+                problem.solver(method)
 
     def problem(self, n_columns: int) -> JointProblem:
         """The joint NLP with ``n_columns`` scenarios (built once per process)."""
@@ -178,9 +190,11 @@ class JointTreeMpcPlanner:
             # a plan in hand first: the tree of the most probable scenario alone (a few
             # milliseconds), then the whole tree while the budget lasts
             reduced = self._cycle(observation, modes, 1)
-            searches.append((reduced, *self._search(reduced, budget, observation.t_s)))
-            if budget.fits(self._expected_ms(whole)):
+            searches.append((reduced, *self._search(reduced, budget, observation.t_s, quick=True)))
+            if budget.fits(self._expected_ms(whole) + self._rollout_ms):
+                rolled = time.perf_counter()
                 full = self._cycle(observation, modes, self.max_scenarios)
+                self._rollout_ms = (time.perf_counter() - rolled) * 1e3
                 searches.append((full, *self._search(full, budget, observation.t_s)))
             else:
                 searches.append((reduced, None, [], True))
@@ -208,19 +222,26 @@ class JointTreeMpcPlanner:
         return self._to_plan(observation, cycle, best, start, info)
 
     def _search(
-        self, cycle: _Cycle, budget: Budget, t_s: float
+        self, cycle: _Cycle, budget: Budget, t_s: float, quick: bool = False
     ) -> tuple[_Solved | None, list[dict[str, Any]], bool]:
-        """The order search of one tree: ``(best, tried, cut by the deadline)``."""
+        """The order search of one tree: ``(best, tried, cut by the deadline)``; ``quick``:
+        every SQP try with the short iteration limit (the reduced tree's tries are
+        speculative: a combination that converges does so in one to three QPs)."""
         tree = cycle.tree
         tried: list[dict[str, Any]] = []
         best: _Solved | None = None
         self._incumbent_options, self._incumbent_cost = None, math.inf
+        if budget.finite:
+            # a solve stops after the QP in flight once the clock passes its deadline:
+            # end it one QP early, so the cycle ends within the budget (plus the rest)
+            qp_s = self._qp_ms.get(tree.n_columns, 0.0) * 1e-3
+            set_wall_deadline(budget.wall_time_s() - qp_s)
         for options in self._candidates(cycle):
             if best is not None and not budget.fits(self._expected_ms(tree.n_columns)):
                 return best, tried, True
             if not budget.fits():
                 return best, tried, True
-            solved = self._solve(cycle, options, best, t_s)
+            solved = self._solve(cycle, options, best, t_s, SQP_QUICK if quick else SQP)
             tried.append(self._record(tree, solved))
             if solved.result.success and (best is None or solved.cost < best.cost - 1e-9):
                 best = solved
@@ -507,8 +528,10 @@ class JointTreeMpcPlanner:
         p = problem.pack({**cycle.base, **self._option_values(cycle, options)})
         x0 = self._guess(cycle, p, best, t_s)
         result = problem.solve(p, x0, method)
-        if method == SQP:
+        if method == SQP and cycle.tree.n_columns > 1:
             self._solve_ms[cycle.tree.n_columns] = result.solve_ms
+            if result.iterations > 0:
+                self._qp_ms[cycle.tree.n_columns] = result.solve_ms / result.iterations
         prediction = problem.predict(result.x, p) if result.success else None
         solved = _Solved(options, result, prediction, p)  # type: ignore[arg-type]
         if result.success and result.f < self._incumbent_cost - 1e-9:

@@ -54,7 +54,16 @@ from ...models.humans import DriverParams, HumanPolicy, PolicyKind, av_leads, po
 from ...models.vehicle import step
 from ...scenario import Scenario
 from .problem import RELAX_M, SAFETY_MARGIN_M, TIE_REGULARISATION, _Blocks, _position
-from .solver import IPOPT, SQP, NlpResult, SolverSettings, make_ipopt, make_sqp, solve
+from .solver import (
+    IPOPT,
+    SQP,
+    SQP_QUICK,
+    NlpResult,
+    SolverSettings,
+    make_ipopt,
+    make_sqp,
+    solve,
+)
 
 
 @dataclass(frozen=True)
@@ -505,15 +514,20 @@ class JointProblem:
         return self._rollout(w, p)
 
     def solver(self, method: str) -> ca.Function:
-        """The ``nlpsol`` of a route (``sqp``: Gauss-Newton SQP with HPIPM; ``ipopt``),
-        made on first use."""
+        """The ``nlpsol`` of a route (``sqp``: Gauss-Newton SQP with HPIPM; ``sqp_quick``:
+        the same with the short iteration limit; ``ipopt``), made on first use."""
         if method not in self._solvers:
             name = f"joint_{self.spec.kind}_{self.spec.n_columns}x{self.spec.n_humans}_{method}"
             if method == IPOPT:
                 self._solvers[method] = make_ipopt(name, self.nlp, self.settings)
             else:
                 self._solvers[method] = make_sqp(
-                    name, self.nlp, self.settings, self.structure, self._hessian
+                    name,
+                    self.nlp,
+                    self.settings,
+                    self.structure,
+                    self._hessian,
+                    quick=method == SQP_QUICK,
                 )
         return self._solvers[method]
 
