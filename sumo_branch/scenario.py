@@ -735,6 +735,7 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
                 f"({human.settings.depart_pos_m:g} m) and before the conflict point at "
                 f"{human.conflict.s_conflict_m:.1f} m",
             )
+    _check_lanes_shared(path, humans)
     settings = kind.check(path, settings, ego_conflict)
     return Scenario(
         file=path,
@@ -786,6 +787,25 @@ def _human_vehicle(
         decision=decision,
         policies=kind.human_policies(decision),
     )
+
+
+def _check_lanes_shared(path: Path, humans: Sequence[HumanVehicle]) -> None:
+    """HVs on one lane do not overlap at their departure (the later entry is named)."""
+    for j, later in enumerate(humans):
+        for earlier in humans[:j]:
+            if earlier.lane_key != later.lane_key:
+                continue
+            xi_e = earlier.settings.depart_pos_m - earlier.conflict.s_conflict_m
+            xi_l = later.settings.depart_pos_m - later.conflict.s_conflict_m
+            ahead = earlier if xi_e >= xi_l else later
+            if abs(xi_e - xi_l) < ahead.settings.length_m:
+                raise ScenarioError(
+                    path,
+                    f"{later.field}.depart_pos_m",
+                    f"{later.settings.depart_pos_m:g} m overlaps {earlier.field} "
+                    f"({earlier.settings.depart_pos_m:g} m; {ahead.settings.length_m:g} m "
+                    "long ahead) on the same lane",
+                )
 
 
 def _check_departure(path: Path, who: str, depart_pos_m: float, conflict: RouteConflict) -> None:

@@ -79,9 +79,7 @@ def test_single_human_is_an_alias_of_the_first_entry(tmp_path: Path) -> None:
     assert merge.n_humans == 1 and merge.humans[0].vehicle_id == "human"
     moved = merge.with_overrides(**{"human.depart_pos_m": 215.0})
     assert moved.settings.humans[0].depart_pos_m == 215.0 == moved.settings.human.depart_pos_m
-    two = load_scenario(
-        _write(tmp_path), **{"humans.1.depart_speed_mps": 9.0}
-    )
+    two = load_scenario(_write(tmp_path), **{"humans.1.depart_speed_mps": 9.0})
     assert two.humans[1].settings.depart_speed_mps == 9.0
     again = two.with_overrides(**{"human.depart_speed_mps": 11.0})
     assert [h.settings.depart_speed_mps for h in again.humans] == [11.0, 9.0]
@@ -173,3 +171,9 @@ def test_a_stream_follows_its_head_in_sumo_with_the_model_s_law(tmp_path: Path) 
             closed_up = True
     assert closed_up, "seed 3 draws a slow head and a fast tail"
     assert math.isfinite(float(np.nanmin(records["hv_gap_m"])))
+
+
+def test_hvs_overlapping_on_one_lane_are_refused(tmp_path: Path) -> None:
+    close = TWO_HUMANS.replace("depart_pos_m = 219.6", "depart_pos_m = 236.0")  # 3.6 m apart
+    with pytest.raises(ScenarioError, match=r"humans\[1\]\.depart_pos_m: 236 m overlaps"):
+        load_scenario(_write(tmp_path, text=close))

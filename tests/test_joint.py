@@ -3,6 +3,8 @@ plans checked against the stream's rules, and closed loops over random streams."
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -156,3 +158,29 @@ def test_random_multi_hv_episodes_are_collision_free(
         assert summary["min_gap_m"] is None or summary["min_gap_m"] > 0.0, (seed, summary)
         assert summary["min_hv_gap_m"] is None or summary["min_hv_gap_m"] > 0.0, summary
         assert summary["fallbacks"] <= 5, (seed, summary["fallbacks"])
+
+
+@pytest.mark.sumo
+def test_a_failed_cycle_follows_the_last_solved_plan(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Braking in front of an HV is not safe: without a solution the AV keeps applying the
+    last solved plan (its branch that agrees with what has been identified)."""
+    scenario = load_scenario("merge_stream")
+    planner = make_planner("branch", scenario)
+    plans = []
+    run_episode(
+        scenario,
+        planner,
+        stop_at_s=1.05,
+        on_plan=lambda o, p: plans.append((o, p)),
+        record_plans=False,
+    )
+    observation, solved = plans[-1]
+    assert not solved.fallback
+    monkeypatch.setattr(planner, "_search", lambda *args, **kwargs: (None, [], False))
+    later = replace(observation, t_s=observation.t_s + 0.4)
+    fallback = planner.plan(later)
+    assert fallback.fallback and fallback.info["fallback"].startswith("last solved plan")
+    assert fallback.u0_mps2 == pytest.approx(solved.branches[0].av.u_mps2[2])
+    # and again: still the solved plan, not the fallback's own
+    again = planner.plan(replace(observation, t_s=observation.t_s + 0.6))
+    assert again.u0_mps2 == pytest.approx(solved.branches[0].av.u_mps2[3])

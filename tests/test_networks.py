@@ -67,7 +67,7 @@ def _polylines_cross(a: list[tuple[float, float]], b: list[tuple[float, float]])
 
 
 #: The hand-written plain-XML networks (one junction, two-edge routes).
-PLAIN_XML = ("merge", "intersection", "traffic_light")
+PLAIN_XML = ("merge", "intersection", "intersection_two_way", "traffic_light")
 
 
 def test_network_names_and_files() -> None:

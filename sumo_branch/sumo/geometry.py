@@ -67,6 +67,12 @@ Point = tuple[float, float]
 SHIPPED_ROUTES: dict[str, dict[str, tuple[str, ...]]] = {
     "merge": {"ego": ("av_in", "out"), "human": ("hv_in", "out")},
     "intersection": {"ego": ("av_in", "av_out"), "human": ("hv_in", "hv_out")},
+    # A one-way road across a two-way road: an HV from each side.
+    "intersection_two_way": {
+        "ego": ("av_in", "av_out"),
+        "human": ("sn_in", "sn_out"),
+        "human_2": ("ns_in", "ns_out"),
+    },
     "traffic_light": {"ego": ("approach", "exit")},
     # Through junctions B1 and C1 to the crossing at D1; the HV crosses northwards at D1.
     "grid": {"ego": ("A1B1", "B1C1", "C1D1", "D1E1"), "human": ("D0D1", "D1D2")},

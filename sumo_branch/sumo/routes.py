@@ -62,7 +62,11 @@ def write_route_file(path: Path, vehicles: list[ControlledVehicle]) -> Path:
         lines.append(
             f'    <vehicle id="{vehicle.vehicle_id}" type="{CONTROLLED_TYPE}_{vehicle.vehicle_id}" '
             f'depart="0" departPos="{vehicle.depart_pos_m:.6f}" '
-            f'departSpeed="{vehicle.depart_speed_mps:.6f}" departLane="{vehicle.depart_lane:d}">'
+            f'departSpeed="{vehicle.depart_speed_mps:.6f}" departLane="{vehicle.depart_lane:d}" '
+            # its speed is ours from the first step: SUMO's safe-gap check at insertion
+            # (its own car following's) would refuse an HV closer behind another than
+            # SUMO's drivers keep; overlaps are the scenario check's to reject
+            'insertionChecks="none">'
         )
         lines.append(f"        <route edges={edges}/>")
         lines.append("    </vehicle>")

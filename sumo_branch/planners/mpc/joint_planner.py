@@ -136,6 +136,7 @@ class JointTreeMpcPlanner:
                 "route) so that they keep their order"
             )
         self._last_plan: Plan | None = None
+        self._last_solved: Plan | None = None  # the last plan that is not a fallback
         self._last_options: dict[tuple[str, ...], Option] = {}
         self._frozen: dict[int, np.ndarray] = {}
         self._solve_ms: dict[int, float] = {}
@@ -177,6 +178,8 @@ class JointTreeMpcPlanner:
             plan.info["deadline_ms"] = self.deadline_ms
             plan.info["budget_used_ms"] = budget.elapsed_ms()
         self._last_plan = plan
+        if not plan.fallback:
+            self._last_solved = plan
         return plan
 
     # -- one cycle ----------------------------------------------------------------------
@@ -539,7 +542,7 @@ class JointTreeMpcPlanner:
         return solved
 
     def _guess(self, cycle: _Cycle, p: np.ndarray, best: _Solved | None, t_s: float) -> Any:
-        """The incumbent's solution, else last cycle's plan shifted: each scenario starts
+        """The incumbent's solution, else the last solved plan shifted: each scenario starts
         from the inputs of the branch with its modes (else the first branch), held at
         the last input past the old horizon."""
         problem = cycle.problem
@@ -547,8 +550,8 @@ class JointTreeMpcPlanner:
             return best.result.x
         tree = cycle.tree
         w = np.zeros((self.n_steps, tree.n_columns))
-        previous = self._last_plan
-        if previous is not None and previous.branches and not previous.fallback:
+        previous = self._last_solved
+        if previous is not None and previous.branches:
             by_label = {b.policy: b for b in previous.branches}
             for s in range(tree.n_columns):
                 branch = by_label.get(tree.label(s), previous.branches[0])
@@ -710,16 +713,27 @@ class JointTreeMpcPlanner:
     def _fallback(
         self, observation: Observation, reason: str, start: float, info: dict[str, Any]
     ) -> Plan:
-        """Last cycle's plan shifted while it lasts, else comfortable braking."""
-        previous = self._last_plan
+        """The last solved plan's inputs while they last — of its branch that agrees with
+        every HV identified since (the plan was feasible against each of its branches'
+        predictions; braking in front of an HV is not safe) — else comfortable braking."""
         ego = self.scenario.settings.ego
         u0 = -ego.comfort_brake_mps2
         source = "braking"
-        if previous is not None and previous.branches and not previous.fallback:
-            av = previous.branches[0].av
+        solved = self._last_solved
+        if solved is not None:
+            known = {h.vehicle_id: h.branch for h in observation.humans if h.branch}
+            branch = next(
+                (
+                    b
+                    for b in solved.branches
+                    if all(known.get(h.vehicle_id, h.policy) == h.policy for h in b.humans)
+                ),
+                solved.branches[0],
+            )
+            av = branch.av
             k = round((observation.t_s - av.t_s[0]) / self.dt_s)
             if 0 < k < len(av.u_mps2):
-                u0, source = float(av.u_mps2[k]), "last plan"
+                u0, source = float(av.u_mps2[k]), f"last solved plan ({branch.policy})"
         info = {**info, "fallback": source}
         return Plan(
             u0_mps2=u0,

@@ -53,7 +53,15 @@ from ...models.cost import CostWeights, stage_cost
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, av_leads, policy_acceleration
 from ...models.vehicle import step
 from ...scenario import Scenario
-from .problem import RELAX_M, SAFETY_MARGIN_M, TIE_REGULARISATION, _Blocks, _position
+from .problem import (
+    RELAX_M,
+    SAFETY_MARGIN_M,
+    TIE_REGULARISATION,
+    _Blocks,
+    _position,
+    largest_violation,
+    split_report,
+)
 from .solver import (
     IPOPT,
     SQP,
@@ -540,12 +548,7 @@ class JointProblem:
 
     def violation(self, x: np.ndarray, p: np.ndarray) -> float:
         """Largest violation of the constraints and bounds at ``x`` [m or m/s]."""
-        values = np.concatenate(
-            [self._constraints(x, p).full().ravel(), np.asarray(x, dtype=float).ravel()]
-        )
-        if not np.all(np.isfinite(values)):
-            return float("inf")
-        return float(max(0.0, np.max(self._lower - values), np.max(values - self._upper)))
+        return largest_violation(self._constraints, x, p, self._lower, self._upper)
 
     def objective(self, x: Any, p: Any) -> float:
         """The objective at a primal point."""
@@ -553,11 +556,7 @@ class JointProblem:
 
     def predict(self, x: np.ndarray, p: np.ndarray) -> JointPrediction:
         """The trajectories and costs at a primal point."""
-        flat = self._report(x, p).full().ravel()
-        out, start = [], 0
-        for rows, cols in self._report_shapes:
-            out.append(flat[start : start + rows * cols].reshape((rows, cols), order="F"))
-            start += rows * cols
+        out = split_report(self._report(x, p), self._report_shapes)
         return JointPrediction(
             u=out[0],
             xi_a=out[1],

@@ -718,12 +718,7 @@ class TreeProblem:
 
     def violation(self, x: np.ndarray, p: Any) -> float:
         """Largest violation of the constraints and bounds at ``x`` [m or m/s]."""
-        values = np.concatenate(
-            [self._constraints(x, p).full().ravel(), np.asarray(x, dtype=float).ravel()]
-        )
-        if not np.all(np.isfinite(values)):
-            return float("inf")
-        return float(max(0.0, np.max(self._lower - values), np.max(values - self._upper)))
+        return largest_violation(self._constraints, x, p, self._lower, self._upper)
 
     def objective(self, x: Any, p: Any) -> float:
         """The objective at a primal point (the solvers' ``f``)."""
@@ -731,11 +726,7 @@ class TreeProblem:
 
     def predict(self, x: np.ndarray, p: Any) -> Prediction:
         """The trajectories, probabilities and costs at a primal point."""
-        flat = self._report(x, p).full().ravel()
-        out, start = [], 0
-        for rows, cols in self._report_shapes:
-            out.append(flat[start : start + rows * cols].reshape((rows, cols), order="F"))
-            start += rows * cols
+        out = split_report(self._report(x, p), self._report_shapes)
         return Prediction(
             u=out[0],
             xi_a=out[1],
@@ -836,6 +827,33 @@ def terminal_constraint(
     if rule is None:
         return None
     return rule.terminal_row(xi_a, v_a, xi_h, spec.comfort_brake_mps2, fixed_margin)
+
+
+def largest_violation(
+    constraints: ca.Function, x: np.ndarray, p: Any, lower: np.ndarray, upper: np.ndarray
+) -> float:
+    """Largest violation of ``g(x, p)`` and of ``x`` against their bounds [m or m/s].
+
+    Args:
+        constraints: ``(x, p) -> g``.
+        x: primal point.
+        p: parameters.
+        lower, upper: bounds of ``(g, x)`` stacked (``-inf`` / ``inf``: none).
+    """
+    values = np.concatenate([constraints(x, p).full().ravel(), np.asarray(x, dtype=float).ravel()])
+    if not np.all(np.isfinite(values)):
+        return float("inf")
+    return float(max(0.0, np.max(lower - values), np.max(values - upper)))
+
+
+def split_report(report: ca.DM, shapes: list[tuple[int, int]]) -> list[np.ndarray]:
+    """A report function's one output split into its (column-major) blocks."""
+    flat = report.full().ravel()
+    out, start = [], 0
+    for rows, cols in shapes:
+        out.append(flat[start : start + rows * cols].reshape((rows, cols), order="F"))
+        start += rows * cols
+    return out
 
 
 def _position(xi: Any, v: Any, u: Any, tau_s: float) -> Any:
