@@ -43,7 +43,7 @@ from ...kinds.safety import AHEAD, BEHIND
 from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
 from ...scenario import HumanVehicle, Scenario
-from ...tree import branching_step, observation_steps, steps_left
+from ...tree import branching_step, observation_steps, predict_before, steps_left
 from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, Plan, Trajectory
 from .deadline import Budget
 from .joint_problem import DRIVER_FIELDS, JointPrediction, JointProblem, JointSpec, joint_problem
@@ -333,10 +333,11 @@ class JointTreeMpcPlanner:
         known = seen.branch
         if known is None and self.config.prescient:
             known = seen.oracle_branch
-        k_branch = 0 if seen.branched else self._branching_step(human, seen)
+        before = self._roll_before(human, seen)  # pi_before, blind to the AV
+        k_branch = 0 if seen.branched else branching_step(before[0], human.xi_branch_m)
         if known is not None:
             return HumanModes.single(human.vehicle_id, known, k_branch)
-        prior = self._probability(i, human, seen, observation)
+        prior = self._probability(i, human, seen, observation, before, k_branch)
         if k_branch >= self.n_steps:  # decides beyond the horizon: one policy suffices
             return HumanModes.single(human.vehicle_id, names[int(np.argmax(prior))], k_branch)
         n_obs = observation_steps(self.scenario.dt_obs_s, self.dt_s)
@@ -348,7 +349,13 @@ class JointTreeMpcPlanner:
         return HumanModes(human.vehicle_id, names, prior, k_branch, max(1, k_known))
 
     def _probability(
-        self, i: int, human: HumanVehicle, seen: HumanObservation, observation: Observation
+        self,
+        i: int,
+        human: HumanVehicle,
+        seen: HumanObservation,
+        observation: Observation,
+        before: tuple[np.ndarray, np.ndarray],
+        k_branch: int,
     ) -> np.ndarray:
         """The HV's mode probabilities: the fixed ones, or the crossing model's.
 
@@ -374,8 +381,8 @@ class JointTreeMpcPlanner:
                 )
             return self._frozen[i]
         self._frozen.pop(i, None)
-        k = min(self._branching_step(human, seen), self.n_steps)
-        xi_h, v_h = self._roll_before(human, seen)
+        k = min(k_branch, self.n_steps)
+        xi_h, v_h = before
         xi_a = seen.ego_xi_m + observation.ego.v_mps * k * self.dt_s
         return self._crossing(
             human, float(xi_h[k]), float(v_h[k]), xi_a, observation.ego.v_mps, names
@@ -396,21 +403,12 @@ class JointTreeMpcPlanner:
     def _roll_before(
         self, human: HumanVehicle, seen: HumanObservation
     ) -> tuple[np.ndarray, np.ndarray]:
+        """The HV's ``pi_before`` rolled over the horizon (the one-HV tree's function)."""
         assert seen.state is not None
         driver = human.settings.driver.params()
-        xi = np.empty(self.n_steps + 1)
-        v = np.empty(self.n_steps + 1)
-        xi[0], v[0] = seen.state.xi_m, seen.state.v_mps
-        for k in range(self.n_steps):
-            u = float(
-                policy_acceleration(human.policy_before, driver, xi[k], v[k], 0.0, 0.0, self.dt_s)
-            )
-            xi[k + 1], v[k + 1] = step(xi[k], v[k], u, self.dt_s)
-        return xi, v
-
-    def _branching_step(self, human: HumanVehicle, seen: HumanObservation) -> int:
-        xi_h, _ = self._roll_before(human, seen)
-        return branching_step(xi_h, human.xi_branch_m)
+        return predict_before(
+            human.policy_before, driver, seen.state.xi_m, seen.state.v_mps, self.n_steps, self.dt_s
+        )
 
     # -- fixed HV trajectories -----------------------------------------------------------
     def _fixed_trajectories(
