@@ -177,3 +177,17 @@ def test_hvs_overlapping_on_one_lane_are_refused(tmp_path: Path) -> None:
     close = TWO_HUMANS.replace("depart_pos_m = 219.6", "depart_pos_m = 236.0")  # 3.6 m apart
     with pytest.raises(ScenarioError, match=r"humans\[1\]\.depart_pos_m: 236 m overlaps"):
         load_scenario(_write(tmp_path, text=close))
+
+
+def test_the_simulator_follows_the_nearest_hv_ahead_on_the_lane() -> None:
+    """Of three HVs on one lane, each follows the one directly in front (not the head)."""
+    from sumo_branch.cosim import _Loop
+
+    scenario = load_scenario("merge_stream", **{"planner.name": "idm"})
+    loop = _Loop(scenario, ScriptedPlanner(lambda t: 0.0), [0.5, 0.5, 0.5], None)
+    states = [(-30.0, 12.0), (-55.0, 11.0), (-80.0, 10.0)]
+    assert [loop._index_ahead(i, states) for i in range(3)] == [None, 0, 1]
+    states = [(-30.0, 12.0), (-80.0, 11.0), (-55.0, 10.0)]  # listed out of order
+    assert [loop._index_ahead(i, states) for i in range(3)] == [None, 2, 0]
+    assert loop._index_ahead(1, [None, (-55.0, 11.0), (-80.0, 10.0)]) is None  # head gone
+    assert loop._hv_gap(states) == pytest.approx(-55.0 - 5.0 - (-80.0))
