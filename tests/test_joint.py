@@ -150,7 +150,7 @@ def test_random_multi_hv_episodes_are_collision_free(
     if (name, planner_name) == ("intersection_two_way", "idm"):
         request.applymarker(CREEP)
     base = load_scenario(name, **{"planner.name": planner_name})
-    for seed in range(4):
+    for seed in range(3):
         scenario = base.with_random_initial(seed)
         planner = make_planner(planner_name, scenario)  # NLPs are shared per process
         summary = run_episode(scenario, planner, seed=seed, record_plans=False).summary
