@@ -1,7 +1,8 @@
 """Planning time against the number of HVs: merge streams of 1-5 deciding HVs.
 
 For each N the stream is ``scenarios/merge_stream.toml`` with N HVs 25 m apart (the
-first N of its three, more appended behind the tail). Two runs per N and seed:
+first N of its three, more appended behind the tail), from the file's fixed initial
+state: a seed re-draws only the HVs' decisions. Two runs per N and seed:
 
 - at the default deadline (100 ms), the whole episode: the closed-loop cost, collisions,
   fallbacks, cycles the deadline cut, and the cycle times (median, p95, max);
