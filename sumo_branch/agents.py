@@ -10,13 +10,22 @@ random numbers across planners in a study).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
+
+import numpy as np
 
 from .kinds.merge import pick_by_probability
 from .models.humans import HumanPolicy, PolicyKind, av_leads, policy_acceleration
 from .scenario import HumanVehicle, Scenario
 
-__all__ = ["BranchEvent", "HumanAgent", "TrafficLightAgent", "pick_by_probability"]
+__all__ = [
+    "BranchEvent",
+    "HumanAgent",
+    "TrafficLightAgent",
+    "WorldResponse",
+    "pick_by_probability",
+]
 
 
 @dataclass
@@ -168,3 +177,42 @@ class TrafficLightAgent:
         if self.event is None:
             return True
         return t_s < self.event.t_s + self.decision.red_duration_s
+
+
+class WorldResponse:
+    """How the simulated HV carries out its policy's acceleration (``[world]`` settings).
+
+    A reaction delay of ``n`` steps applies the command of ``n`` steps ago (the first
+    command until there is one that old); the acceleration noise adds a zero-mean normal
+    number per step from the HV's own generator; the result never reverses the HV.
+    Without delay and noise the command passes unchanged (the belief's HV).
+    """
+
+    def __init__(
+        self,
+        reaction_delay_s: float,
+        accel_noise_mps2: float,
+        dt_s: float,
+        rng: np.random.Generator,
+    ) -> None:
+        self.delay_steps = round(reaction_delay_s / dt_s)
+        self.noise_mps2 = accel_noise_mps2
+        self.rng = rng
+        self._commands: deque[float] = deque()
+
+    @property
+    def exact(self) -> bool:
+        """No delay and no noise: commands pass unchanged."""
+        return self.delay_steps == 0 and self.noise_mps2 == 0.0
+
+    def __call__(self, u_mps2: float, v_mps: float, dt_s: float) -> float:
+        """The acceleration applied this step [m/s^2] for the policy's ``u_mps2``."""
+        if self.exact:
+            return u_mps2
+        self._commands.append(u_mps2)
+        u = self._commands[0]
+        if len(self._commands) > self.delay_steps:
+            u = self._commands.popleft()
+        if self.noise_mps2 > 0.0:
+            u += float(self.rng.normal(0.0, self.noise_mps2))
+        return max(u, -v_mps / dt_s)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -20,7 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
-from .agents import HumanAgent
+from .agents import HumanAgent, WorldResponse
 from .kinds import PairGeometry
 from .metrics import crossed_on_red, first_time_reaching, percentiles_ms
 from .models.cost import stage_cost
@@ -70,7 +70,7 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
             lane(ego.route),
         )
     ]
-    for human in scenario.humans:
+    for human in scenario.simulated.humans:
         vehicles.append(
             ControlledVehicle(
                 human.vehicle_id,
@@ -80,15 +80,40 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
                 human.settings.length_m,
                 _HUMAN_COLORS[human.index % len(_HUMAN_COLORS)],
                 lane(human.settings.route),
+                _sumo_model(human),
             )
         )
     return vehicles
+
+
+def _sumo_model(human: HumanVehicle) -> tuple[tuple[str, str], ...] | None:
+    """The vType attributes of an HV SUMO's driver model drives (``None``: ours drives)."""
+    model = human.settings.sumo
+    if model is None:
+        return None
+    driver = human.settings.driver
+    accel = driver.accel_max_mps2 if model.accel_mps2 is None else model.accel_mps2
+    decel = driver.brake_limit_mps2 if model.decel_mps2 is None else model.decel_mps2
+    return (
+        ("carFollowModel", model.car_follow_model),
+        ("accel", f"{accel:g}"),
+        ("decel", f"{decel:g}"),
+        ("emergencyDecel", f"{max(decel, 9.0):g}"),
+        ("sigma", f"{model.sigma:g}"),
+        ("tau", f"{model.tau_s:g}"),
+        ("minGap", f"{model.min_gap_m:g}"),
+        ("speedFactor", f"{model.speed_factor:g}"),
+    )
 
 
 #: SUMO colours of the HVs, in order (the first one's red as ever).
 _HUMAN_COLORS = ("220,30,30", "230,120,20", "200,40,160", "150,30,30", "240,80,80")
 #: Second word of the seed of HV ``i >= 1``'s decision draw, ``[seed, stream, i]``.
 DECISION_STREAM = 2
+#: Second word of the seed of HV ``i``'s acceleration noise (``[world]``), ``[seed, 3, i]``.
+WORLD_NOISE_STREAM = 3
+#: The policy column of an HV SUMO's driver model drives.
+SUMO_DRIVEN = "sumo"
 
 
 def decision_draw(seed: int) -> float:
@@ -192,7 +217,7 @@ def run_episode(
                 *sumo_args,
             ),
         )
-        loop = _Loop(scenario, planner, u_decisions, _shown(viewer, on_plan))
+        loop = _Loop(scenario, planner, u_decisions, _shown(viewer, on_plan), seed)
         with SumoSession(run) as sim:
             if viewer is not None:
                 viewer.attach(sim)
@@ -276,6 +301,7 @@ class _Loop:
         planner: Planner,
         u_decisions: Sequence[float],
         on_plan: Callable[[Observation, Plan], None] | None,
+        seed: int = 0,
     ) -> None:
         self.scenario = scenario
         self.planner = planner
@@ -284,13 +310,28 @@ class _Loop:
         self.dt = settings.step_s
         self.ego = settings.ego
         self.humans = scenario.humans
+        # The world drives the simulated vehicles ([world]; the belief without it): its
+        # HVs are the belief's (ids, routes, conflicts), their drivers may differ.
+        world = scenario.simulated
+        self.world_humans = world.humans
         self.agents = [
-            HumanAgent(scenario, u, human)
-            for human, u in zip(scenario.humans, u_decisions, strict=False)
+            HumanAgent(world, u, human) for human, u in zip(world.humans, u_decisions, strict=False)
         ]
+        self.responses = [
+            WorldResponse(
+                h.settings.reaction_delay_s,
+                h.settings.accel_noise_mps2,
+                self.dt,
+                np.random.default_rng([seed, WORLD_NOISE_STREAM, h.index]),
+            )
+            for h in world.humans
+        ]
+        self.sumo_driven = [h.settings.sumo_driven for h in world.humans]
+        # when a SUMO-driven HV passed the belief's s_br [s] (no agent decides for it)
+        self._passed_s_br: list[float | None] = [None] * len(world.humans)
         self.human_agent = self.agents[0] if self.agents else None
         self.kind = scenario.conflict_kind
-        self.light = self.kind.light_agent(scenario, u_decisions[0])
+        self.light = self.kind.light_agent(world, u_decisions[0])
         self.geometries = [_pair_geometry(scenario, human) for human in scenario.humans]
         self.reveal_after_s = self.kind.reveal_after_s(settings.decision)
         self.records: list[dict[str, Any]] = []
@@ -299,6 +340,9 @@ class _Loop:
         self.solver_failures = 0
         self.fallbacks = 0
         self.deadline_cuts = 0
+        self.inferred: dict[str, tuple[float, str]] = {}  # first (t, policy) known per HV
+        self.wrong_cycles = 0
+        self.safety_overrides = 0
         self.sumo_collisions: set[str] = set()
         self.red_light_violation = False
         self.cost = 0.0
@@ -309,12 +353,18 @@ class _Loop:
         sim.step()  # inserts the vehicles (departing at 0 s)
         controlled = [EGO_ID] + [human.vehicle_id for human in self.humans]
         present = set(sim.vehicle_ids())
+        sumo_driven = {
+            h.vehicle_id for h, by in zip(self.humans, self.sumo_driven, strict=True) if by
+        }
         for vehicle_id in controlled:
             if vehicle_id not in present:
                 raise RuntimeError(
                     f"SUMO did not insert '{vehicle_id}' at 0 s (blocked departure position?)"
                 )
-            sim.take_control(vehicle_id)
+            if vehicle_id in sumo_driven:
+                sim.observe(vehicle_id)  # SUMO's driver model keeps driving it
+            else:
+                sim.take_control(vehicle_id)
         tls_id = self.light.decision.tls_id if self.light else None
         light_state: str | None = None
         n_steps = round(duration_s / self.dt)
@@ -341,14 +391,16 @@ class _Loop:
             inputs: list[float | None] = []
             for i, (human, agent) in enumerate(zip(self.humans, self.agents, strict=True)):
                 state = states[i]
-                if state is None:
+                if state is None or self.sumo_driven[i]:
+                    if state is not None and self._passed_s_br[i] is None:
+                        if state[0] >= human.xi_branch_m:
+                            self._passed_s_br[i] = t
                     inputs.append(None)
                     continue
                 xi_a_own = s_a - human.ego_conflict.s_conflict_m
                 ahead = self._hv_ahead(i, states)
-                inputs.append(
-                    agent.acceleration(t, state[0], state[1], xi_a_own, v_a, self.dt, ahead)
-                )
+                u_policy = agent.acceleration(t, state[0], state[1], xi_a_own, v_a, self.dt, ahead)
+                inputs.append(self.responses[i](u_policy, state[1], self.dt))
             plan: Plan | None = None
             if k % steps_per_plan == 0:
                 observation = self._observe(t, s_a, xi_a, v_a, states, u_prev)
@@ -438,11 +490,14 @@ class _Loop:
             human_state = first.state
             branched, t_branch, branch = first.branched, first.t_branch_s, first.branch
             oracle = first.oracle_branch
+        green_at = None
         if self.light is not None:
             oracle = self.light.truth
             if self.light.event is not None:
                 branched, t_branch, branch = True, self.light.event.t_s, self.light.event.policy
                 light_red = self.light.red_at(t)
+                if self.light.is_red:
+                    green_at = self.light.event.t_s + self.light.decision.red_duration_s
         return Observation(
             t_s=t,
             ego=VehicleState(xi_a, v_a),
@@ -454,6 +509,7 @@ class _Loop:
             light_red=light_red,
             oracle_branch=oracle,
             humans=humans,
+            oracle_green_at_s=green_at,
         )
 
     def _observe_human(
@@ -466,17 +522,22 @@ class _Loop:
     ) -> HumanObservation:
         event = agent.event
         branched = event is not None
+        t_branch = None if event is None else event.t_s
         branch = None
         if event is not None and t >= event.t_s + self.reveal_after_s - 1e-9:
             branch = event.policy
+        oracle = agent.predetermined_policy
+        if self.sumo_driven[human.index]:  # seen passing s_br; no label, no draw
+            t_branch = self._passed_s_br[human.index]
+            branched, branch, oracle = t_branch is not None, None, None
         return HumanObservation(
             vehicle_id=human.vehicle_id,
             state=None if state is None else VehicleState(state[0], state[1]),
             ego_xi_m=s_a - human.ego_conflict.s_conflict_m,
             branched=branched,
-            t_branch_s=None if event is None else event.t_s,
+            t_branch_s=t_branch,
             branch=branch,
-            oracle_branch=agent.predetermined_policy,
+            oracle_branch=oracle,
         )
 
     def _account(self, t: float, observation: Observation, plan: Plan) -> None:
@@ -488,8 +549,64 @@ class _Loop:
             self.deadline_cuts += 1
         if plan.status != "ok":
             self.solver_failures += 1
+        if plan.info.get("safety"):
+            self.safety_overrides += 1
+        inference = plan.info.get("inference")
+        if inference:
+            self._account_inference(t, inference)
         if self.on_plan is not None:
             self.on_plan(observation, plan)
+
+    def _account_inference(self, t: float, inference: Mapping[str, Any]) -> None:
+        """When mode inference first knew each HV's policy, and every cycle it was wrong."""
+        for i, human in enumerate(self.humans):
+            known = inference.get(human.vehicle_id, {}).get("known")
+            if known is None:
+                continue
+            truth = self._truth(i)
+            if human.vehicle_id not in self.inferred:
+                self.inferred[human.vehicle_id] = (t, known)
+            if truth is not None and known != truth:
+                self.wrong_cycles += 1
+
+    def _truth(self, i: int) -> str | None:
+        """HV ``i``'s policy as decided by the world (``None``: not yet, or SUMO drives it)."""
+        event = self.agents[i].event
+        return None if event is None or self.sumo_driven[i] else event.policy
+
+    def _inference_summary(self) -> dict[str, Any]:
+        """Per HV: when the inference knew its policy after branching [s], what it took it
+        for, the world's policy; and the counts over HVs (see the README, "Mode inference")."""
+        inferred = self.scenario.settings.planner.observation == "inferred"
+        if not self.humans or not (inferred or any(self.sumo_driven)):
+            return {}
+        per_hv: dict[str, Any] = {}
+        delays: list[float] = []
+        wrong = 0
+        for i, human in enumerate(self.humans):
+            first = self.inferred.get(human.vehicle_id)
+            event = self.agents[i].event
+            t_branch = event.t_s if event is not None else self._passed_s_br[i]
+            delay = None
+            if first is not None and t_branch is not None:
+                delay = round(first[0] - t_branch, 6)
+                delays.append(delay)
+            truth = self._truth(i)
+            first_wrong = first is not None and truth is not None and first[1] != truth
+            wrong += int(first_wrong)
+            per_hv[human.vehicle_id] = {
+                "t_decide_s": delay,
+                "decided": None if first is None else first[1],
+                "truth": truth,
+                "wrong": first_wrong,
+            }
+        return {
+            "inference": per_hv,
+            # mean time from branching to the first confident policy [s] (dt_obs: oracle)
+            "inference_delay_s": float(np.mean(delays)) if delays else None,
+            "inference_wrong": wrong,
+            "inference_wrong_cycles": self.wrong_cycles,
+        }
 
     def _record(
         self,
@@ -519,7 +636,7 @@ class _Loop:
             "human_xi_m": math.nan if first is None else first[0],
             "human_v_mps": math.nan if first is None else first[1],
             "human_u_mps2": math.nan if u_first is None else u_first,
-            "human_policy": self.human_agent.policy.name if self.human_agent else "",
+            "human_policy": self._policy_name(0) if self.human_agent else "",
             "light_red": red,
             "gap_m": min(known) if known else math.nan,
             "plan_status": "" if plan is None else plan.status,
@@ -532,11 +649,15 @@ class _Loop:
                 row[f"{prefix}_xi_m"] = math.nan if state is None else state[0]
                 row[f"{prefix}_v_mps"] = math.nan if state is None else state[1]
                 row[f"{prefix}_u_mps2"] = math.nan if u_h is None else u_h
-                row[f"{prefix}_policy"] = self.agents[i].policy.name
+                row[f"{prefix}_policy"] = self._policy_name(i)
             for i, gap in enumerate(gaps):
                 row[f"gap_{self.humans[i].vehicle_id}_m"] = math.nan if gap is None else gap
             row["hv_gap_m"] = self._hv_gap(states)
         self.records.append(row)
+
+    def _policy_name(self, i: int) -> str:
+        """HV ``i``'s current policy (``sumo``: SUMO's driver model drives it)."""
+        return SUMO_DRIVEN if self.sumo_driven[i] else self.agents[i].policy.name
 
     def _gap(
         self, xi_a: float, state: tuple[float, float] | None, geometry: PairGeometry
@@ -574,6 +695,8 @@ class _Loop:
         if self.human_agent is not None and self.human_agent.event is not None:
             decision = self.human_agent.event.policy
             p_cross = self.human_agent.event.p_cross
+        if self.sumo_driven and self.sumo_driven[0]:
+            decision = SUMO_DRIVEN
         if self.light is not None:
             decision = self.light.truth
         own_collision = min_gap is not None and min_gap < 0.0
@@ -613,8 +736,11 @@ class _Loop:
             "fallbacks": self.fallbacks,
             # cycles the planner's deadline cut (``planner.deadline_ms``; 0 with inf)
             "deadline_cuts": self.deadline_cuts,
+            # cycles the safety layer changed the planner's input (planners.safety_layer)
+            "safety_overrides": self.safety_overrides,
             "duration_s": float(t[-1] + self.scenario.settings.step_s) if len(t) else 0.0,
             **several,
+            **self._inference_summary(),
         }
 
 

@@ -18,10 +18,10 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Any, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 import tomllib
@@ -33,7 +33,7 @@ from .kinds.light import TrafficLightDecision
 from .kinds.merge import DriverTypeDecision, DriverTypeOption
 from .models.cost import CostWeights
 from .models.humans import DriverParams, HumanPolicy, PolicyKind
-from .schema import NonNegativeFloat, PositiveFloat, ScenarioError
+from .schema import NonNegativeFloat, PositiveFloat, Probability, ScenarioError
 from .schema import Settings as _Settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -113,6 +113,29 @@ Decision = Annotated[Union[decision_schemas()], Field(discriminator="kind")]  # 
 FIRST_HUMAN_ID = "human"
 
 
+class SumoDriverSettings(_Settings):
+    """SUMO's own driver model for an interacting HV (``[world]`` only): SUMO's car
+    following and junction model drive it, the planner still predicts it with its policies.
+
+    Attributes:
+        car_follow_model: SUMO's ``carFollowModel`` (``Krauss`` or ``IDM``).
+        sigma: driver imperfection ``sigma`` in ``[0, 1]`` (Krauss's dawdling; IDM ignores it).
+        tau_s: desired time headway ``tau`` [s].
+        min_gap_m: standstill gap ``minGap`` [m].
+        accel_mps2: ``accel`` [m/s^2] (default: the driver's ``accel_max_mps2``).
+        decel_mps2: ``decel`` [m/s^2] (default: the driver's ``brake_limit_mps2``).
+        speed_factor: ``speedFactor`` (desired speed over the lane's limit).
+    """
+
+    car_follow_model: Literal["Krauss", "IDM"] = "Krauss"
+    sigma: Probability = 0.5
+    tau_s: PositiveFloat = 1.0
+    min_gap_m: NonNegativeFloat = 2.5
+    accel_mps2: PositiveFloat | None = None
+    decel_mps2: PositiveFloat | None = None
+    speed_factor: PositiveFloat = 1.0
+
+
 class HumanSettings(_Settings):
     """One interacting human-driven vehicle (HV): ``[human]``, or an entry of ``[[humans]]``.
 
@@ -128,6 +151,12 @@ class HumanSettings(_Settings):
         driver: gains and limits.
         decision: this HV's decision, of the scenario's kind (default: the scenario's
             ``[decision]``).
+        reaction_delay_s: ``[world]`` only: the simulated HV applies what its policy
+            asks this late [s] (a multiple of the SUMO step).
+        accel_noise_mps2: ``[world]`` only: standard deviation of a white noise added to
+            the simulated HV's acceleration each step [m/s^2].
+        sumo: ``[world]`` only: SUMO's driver model drives the simulated HV instead of its
+            policy (``"human.driver" = "sumo"`` is short for the defaults).
     """
 
     id: str | None = Field(default=None, min_length=1)
@@ -139,6 +168,14 @@ class HumanSettings(_Settings):
     v_ref_before_mps: PositiveFloat
     driver: DriverSettings = Field(default_factory=DriverSettings)
     decision: Decision | None = None
+    reaction_delay_s: NonNegativeFloat = 0.0
+    accel_noise_mps2: NonNegativeFloat = 0.0
+    sumo: SumoDriverSettings | None = None
+
+    @property
+    def sumo_driven(self) -> bool:
+        """SUMO's driver model drives it (a ``[world]`` setting)."""
+        return self.sumo is not None
 
 
 __all__ = [
@@ -167,6 +204,20 @@ class WeightSettings(_Settings):
         return CostWeights(**self.model_dump())
 
 
+class InferenceSettings(_Settings):
+    """Mode inference (``planner.observation = "inferred"``, see :mod:`sumo_branch.inference`).
+
+    Attributes:
+        sigma_mps2: standard deviation of an observed acceleration around a policy's [m/s^2].
+        floor: no mode's posterior drops below this (renormalised after), so none dies.
+        threshold: a mode is known once its posterior reaches this.
+    """
+
+    sigma_mps2: PositiveFloat = 0.5
+    floor: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.01
+    threshold: Annotated[float, Field(gt=0.5, le=1.0)] = 0.95
+
+
 class PlannerSettings(_Settings):
     """The AV's planner.
 
@@ -192,6 +243,14 @@ class PlannerSettings(_Settings):
             speed.
         max_scenarios: with several HVs, the tree keeps at most this many joint
             scenarios (the most probable; see :mod:`sumo_branch.joint_tree`).
+        observation: how the AV learns an HV's policy: ``oracle`` — the label ``dt_obs``
+            after branching (the paper's assumption), where the world has one (a
+            SUMO-driven HV has none: its policy is inferred); ``inferred`` — every HV's
+            from its observed accelerations (recursive Bayes, ``inference``).
+        inference: settings of the mode inference.
+        safety_layer: check the safety layer's front invariant and rear rule every
+            cycle and override the planner's input where they say so
+            (:mod:`sumo_branch.planners.safety_layer`).
     """
 
     name: str = "idm"
@@ -206,6 +265,9 @@ class PlannerSettings(_Settings):
     weights: WeightSettings = Field(default_factory=WeightSettings)
     deadline_ms: PositiveFloat | None = None
     max_scenarios: Annotated[int, Field(ge=1, le=64)] = 8
+    observation: Literal["oracle", "inferred"] = "oracle"
+    inference: InferenceSettings = Field(default_factory=InferenceSettings)
+    safety_layer: bool = True
 
     @property
     def budget_ms(self) -> float:
@@ -229,6 +291,12 @@ class ScenarioFile(_Settings):
             ``[low, high]`` (e.g. ``"ego.depart_speed_mps" = [10.0, 14.0]``): drawn
             uniformly per seed by ``sumo-branch run --random-initial`` and
             :meth:`Scenario.with_random_initial`; a study draws from its own ``[initial]``.
+        world: what drives the simulated vehicles where it differs from what the planner
+            predicts with, as dotted settings (``"human.driver.d_ref_m" = 8.0``,
+            ``"decision.red_duration_s" = 60.0``, ``"humans.1.driver" = "sumo"``; nested
+            tables work too): the HVs' ``driver``, ``decision``, ``v_ref_before_mps`` and
+            the world-only ``reaction_delay_s``, ``accel_noise_mps2``, ``sumo``; the
+            scenario's ``decision``. Empty: the world is the belief.
     """
 
     name: str = Field(min_length=1)
@@ -244,6 +312,7 @@ class ScenarioFile(_Settings):
     decision: Decision
     planner: PlannerSettings = Field(default_factory=PlannerSettings)
     initial: dict[str, tuple[float, float]] = Field(default_factory=dict)
+    world: dict[str, Any] = Field(default_factory=dict)
 
     @model_validator(mode="before")
     @classmethod
@@ -269,6 +338,29 @@ class ScenarioFile(_Settings):
     def _flatten_initial(cls, value: Any) -> Any:
         """``[initial.ego] depart_speed_mps = [..]`` and ``"ego.depart_speed_mps" = [..]``."""
         return flatten_ranges(value) if isinstance(value, Mapping) else value
+
+    @field_validator("world", mode="before")
+    @classmethod
+    def _flatten_world(cls, value: Any) -> Any:
+        """Nested tables as dotted keys, ``human.*`` as ``humans.0.*``; each key names a
+        setting the world may change."""
+        if not isinstance(value, Mapping):
+            return value
+        flat = {world_key(key): item for key, item in flatten_settings(value).items()}
+        for key in flat:
+            parts = key.split(".")
+            allowed = parts[0] == "decision" or (
+                len(parts) >= 3
+                and parts[0] == "humans"
+                and parts[1].isdigit()
+                and parts[2] in WORLD_HUMAN_KEYS
+            )
+            if not allowed:
+                raise ValueError(
+                    f"'{key}' is not a setting of the world (it may set decision.*, "
+                    f"human.<{'|'.join(WORLD_HUMAN_KEYS)}> and humans.<i>.*)"
+                )
+        return flat
 
     @model_validator(mode="after")
     def _check_humans(self) -> ScenarioFile:
@@ -354,6 +446,8 @@ class Scenario:
         ego_conflict: conflict geometry along the AV's route (with the first HV).
         humans: the interacting HVs, in file order (empty without HV).
         additional_routes: absolute paths of extra route files.
+        world: the scenario of what drives the simulated vehicles where ``[world]``
+            differs from this one, the planner's belief (``None``: no difference).
     """
 
     file: Path
@@ -362,6 +456,13 @@ class Scenario:
     ego_conflict: RouteConflict
     humans: tuple[HumanVehicle, ...]
     additional_routes: tuple[Path, ...]
+    world: Scenario | None = None
+
+    @property
+    def simulated(self) -> Scenario:
+        """What drives the simulated vehicles: ``[world]`` applied (this one without it).
+        Its HVs are this one's (same ids, routes, departures, conflicts)."""
+        return self if self.world is None else self.world
 
     @property
     def human_conflict(self) -> RouteConflict | None:
@@ -475,12 +576,46 @@ def flatten_ranges(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+#: What ``[world]`` may set of an HV.
+WORLD_HUMAN_KEYS = (
+    "driver",
+    "decision",
+    "v_ref_before_mps",
+    "reaction_delay_s",
+    "accel_noise_mps2",
+    "sumo",
+)
+#: HV settings only the world reads: the planner has no model of them.
+WORLD_ONLY_KEYS = ("reaction_delay_s", "accel_noise_mps2", "sumo")
+
+
+def flatten_settings(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables as dotted keys (lists and other values are leaves)."""
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, Mapping) and not (dotted.endswith(".sumo") and not value):
+            flat.update(flatten_settings(value, dotted))
+        else:
+            flat[dotted] = value
+    return flat
+
+
+def world_key(dotted: str) -> str:
+    """A ``[world]`` key in its one spelling: ``human.x`` is ``humans.0.x``."""
+    return "humans.0." + dotted.removeprefix("human.") if dotted.startswith("human.") else dotted
+
+
 def dotted_value(data: Mapping[str, Any], dotted: str) -> tuple[bool, Any]:
     """``(present, value)`` of a dotted key in nested settings.
 
     A number indexes a list (``humans.1.depart_pos_m``); ``human.*`` reads the first HV
     of settings that hold ``humans`` (the ``[human]`` alias).
     """
+    if dotted.startswith("world.") and isinstance(data.get("world"), Mapping):
+        world = flatten_settings(data["world"])
+        key = world_key(dotted.removeprefix("world."))
+        return (key in world, world.get(key))
     node: Any = data
     for key in _aliased(data, dotted.split(".")):
         if isinstance(node, list) and key.isdigit() and int(key) < len(node):
@@ -502,6 +637,13 @@ def _aliased(data: Mapping[str, Any], keys: Sequence[str]) -> list[str]:
 def set_dotted(data: dict[str, Any], keys: Sequence[str], value: Any) -> None:
     """Set a dotted key (its parts ``keys``), creating tables on the way (see
     :func:`dotted_value` for list indices and the ``human`` alias)."""
+    if len(keys) > 1 and keys[0] == "world":  # one flat table of world keys
+        world = data.get("world")
+        flat = flatten_settings(world) if isinstance(world, Mapping) else {}
+        flat = {world_key(k): v for k, v in flat.items()}
+        flat[world_key(".".join(keys[1:]))] = value
+        data["world"] = flat
+        return
     node: Any = data
     keys = _aliased(data, keys)
     for key in keys[:-1]:
@@ -630,16 +772,78 @@ def _validation_error(path: Path, err: ValidationError, single_human: bool = Tru
     return ScenarioError(path, field, reason)
 
 
-def _build(path: Path, data: dict[str, Any], check_initial: bool = True) -> Scenario:
+def _build(
+    path: Path, data: dict[str, Any], check_initial: bool = True, world: bool = False
+) -> Scenario:
     try:
         settings = ScenarioFile.model_validate(data)
     except ValidationError as err:
         humans = data.get("humans")
         single = not isinstance(humans, list) or len(humans) <= 1
         raise _validation_error(path, err, single) from None
+    if not world:
+        _check_belief(path, settings)
     scenario = _with_network(path, settings)
     if settings.initial and check_initial:
         _check_initial(path, settings)
+    if settings.world and not world:
+        scenario = replace(scenario, world=_build_world(path, scenario))
+    return scenario
+
+
+def _check_belief(path: Path, settings: ScenarioFile) -> None:
+    """World-only HV settings appear only in ``[world]``."""
+    single = len(settings.humans) == 1
+    for index, human in enumerate(settings.humans):
+        field = "human" if single else f"humans[{index}]"
+        for key in WORLD_ONLY_KEYS:
+            if getattr(human, key) != HumanSettings.model_fields[key].default:
+                raise ScenarioError(
+                    path,
+                    f"{field}.{key}",
+                    "drives the simulated HV only (the planner has no model of it): set it "
+                    f'in [world], e.g. "{field.replace("[", ".").rstrip("]")}.{key}"',
+                )
+
+
+def apply_world(data: dict[str, Any], world: Mapping[str, Any]) -> dict[str, Any]:
+    """Settings ``data`` (of a validated scenario) with the ``[world]`` keys applied."""
+    data = {**data, "world": {}, "initial": {}}
+    data["humans"] = [dict(h) for h in data.get("humans", [])]
+    for key, value in world.items():
+        parts = key.split(".")
+        if parts[2:] == ["driver"] and value == "sumo":
+            parts, value = [*parts[:2], "sumo"], {}
+        node: Any = data
+        for part in parts[:-1]:
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ScenarioError("", f'world."{key}"', f"no HV number {part}")
+                node = node[int(part)]
+            elif isinstance(node.get(part), list):
+                node = node[part]
+            else:
+                if not isinstance(node.get(part), Mapping):
+                    node[part] = {}
+                node[part] = dict(node[part])
+                node = node[part]
+        node[parts[-1]] = value
+    return data
+
+
+def _build_world(path: Path, belief: Scenario) -> Scenario:
+    """The scenario that drives the simulated vehicles: the belief with ``[world]`` applied."""
+    world = belief.settings.world
+    try:
+        data = apply_world(belief.settings.model_dump(), world)
+        scenario = _build(path, data, check_initial=False, world=True)
+    except ScenarioError as err:
+        field = err.field or ""
+        if not field.startswith("world."):
+            field = f"world.{field}" if field else "world"
+        raise ScenarioError(path, field, err.reason) from None
+    if scenario.kind != belief.kind:
+        raise ScenarioError(path, "world.decision.kind", "the world has the belief's conflict kind")
     return scenario
 
 

@@ -148,6 +148,8 @@ class ConflictKind(ABC):
         needs_human: the conflict is with an HV (else with the world itself: a light).
         orders: the orders the planner chooses among, per branch.
         branches_at_ego: the tree branches where the AV (not the HV) reaches ``s_br``.
+        shares_lane_after: the AV and the HV drive one lane after the conflict point (a
+            merge): the safety layer's rules (:mod:`..planners.safety_layer`) apply.
         why_not_enumerable: why :meth:`outcomes` is ``None`` (for error messages).
     """
 
@@ -156,6 +158,7 @@ class ConflictKind(ABC):
     needs_human: ClassVar[bool] = True
     orders: ClassVar[tuple[str, ...]] = (BEHIND, AHEAD)
     branches_at_ego: ClassVar[bool] = False
+    shares_lane_after: ClassVar[bool] = False
     why_not_enumerable: ClassVar[str] = "its outcome is not fixed by the draw alone"
 
     # -- the network ----------------------------------------------------------------
@@ -252,6 +255,13 @@ class ConflictKind(ABC):
         return name
 
     # -- the world's decision -------------------------------------------------------------
+    def prescient_branch(
+        self, observation: Observation, name: str | None, accel_mps2: float, v_max_mps: float
+    ) -> str | None:
+        """The branch Prescient MPC plans for, knowing the world's whole future decision
+        (default: the realised one, ``name``)."""
+        return name
+
     def predetermined_branch(self, decision: Any, u_decision: float) -> str | None:
         """The branch the draw alone fixes (shown to Prescient), ``None``: not fixed."""
         return None

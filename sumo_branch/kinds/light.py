@@ -145,6 +145,19 @@ class LightKind(ConflictKind):
             name = "green"  # past the line: the light no longer constrains
         return name
 
+    def prescient_branch(
+        self, observation: Observation, name: str | None, accel_mps2: float, v_max_mps: float
+    ) -> str | None:
+        """Green once the AV cannot reach the line before the red light turns green
+        (``observation.oracle_green_at_s``): even at full acceleration it arrives on green,
+        so the red light no longer constrains it."""
+        green_at = observation.oracle_green_at_s
+        if name != "red" or green_at is None:
+            return name
+        ego = observation.ego
+        arrival = earliest_arrival_s(-ego.xi_m, ego.v_mps, accel_mps2, v_max_mps)
+        return "green" if observation.t_s + arrival >= green_at else name
+
     def predetermined_branch(self, decision: Any, u_decision: float) -> str:
         """The colour the draw fixes."""
         return "red" if u_decision < decision.p_red else "green"
@@ -171,3 +184,18 @@ class LightKind(ConflictKind):
         if observation.light_red and ego.xi_m < 0.0:
             return idm.stop_at(ego.v_mps, ego.xi_m, -0.5), True
         return idm.idm(ego.v_mps), False
+
+
+def earliest_arrival_s(
+    distance_m: float, v_mps: float, accel_mps2: float, v_max_mps: float
+) -> float:
+    """The shortest time to cover ``distance_m`` from speed ``v_mps`` at ``accel_mps2`` up
+    to ``v_max_mps`` [s] (``0`` for a distance already covered)."""
+    if distance_m <= 0.0:
+        return 0.0
+    v = min(v_mps, v_max_mps)
+    t_full = max(0.0, (v_max_mps - v) / accel_mps2)
+    d_full = v * t_full + 0.5 * accel_mps2 * t_full * t_full
+    if distance_m <= d_full:
+        return (-v + float(np.sqrt(v * v + 2.0 * accel_mps2 * distance_m))) / accel_mps2
+    return t_full + (distance_m - d_full) / v_max_mps

@@ -71,6 +71,7 @@ class MergeKind(ConflictKind):
 
     name = "driver_type"
     decision = DriverTypeDecision
+    shares_lane_after = True
 
     def route_conflict(
         self,

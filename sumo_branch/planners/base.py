@@ -31,8 +31,11 @@ class HumanObservation:
         ego_xi_m: the AV's position relative to the same conflict along the AV's route [m].
         branched: it has passed its ``s_br``.
         t_branch_s: when [s] (``None`` before).
-        branch: its policy once the AV can tell it (``dt_obs`` after branching).
+        branch: its policy once the AV can tell it (``dt_obs`` after branching, or once
+            mode inference is sure of it).
         oracle_branch: its policy where the draw has fixed it (Prescient only).
+        posterior: mode inference's probabilities of its policies after branching, in
+            the scenario's policy order (``None``: no inference; the planner's own).
     """
 
     vehicle_id: str
@@ -42,6 +45,7 @@ class HumanObservation:
     t_branch_s: float | None = None
     branch: str | None = None
     oracle_branch: str | None = None
+    posterior: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,10 @@ class Observation:
             driver type, light colour) — only the Prescient planner may read it.
         humans: every interacting HV, in the scenario's order (``human`` and the fields
             after it are the first one's, as a one-HV planner reads them).
+        branch_posterior: the first HV's ``posterior`` (mode inference), ``None`` without.
+        oracle_green_at_s: when the world's red light turns green [s], once revealed
+            (``None``: not red, or not revealed yet) — only the Prescient planner may
+            read it.
     """
 
     t_s: float
@@ -74,6 +82,8 @@ class Observation:
     light_red: bool | None = None
     oracle_branch: str | None = None
     humans: tuple[HumanObservation, ...] = ()
+    branch_posterior: tuple[float, ...] | None = None
+    oracle_green_at_s: float | None = None
 
 
 @dataclass(frozen=True)

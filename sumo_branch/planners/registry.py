@@ -11,9 +11,11 @@ from typing import TYPE_CHECKING
 
 from .base import Planner
 from .idm import IdmPlanner
+from .inferring import InferringPlanner
 from .mpc.joint_planner import JointTreeMpcPlanner
 from .mpc.planner import TreeMpcPlanner
 from .mpc.variants import CONFIGS, DESCRIPTIONS
+from .safety_layer import SafetyLayer
 
 if TYPE_CHECKING:
     from ..scenario import Scenario
@@ -68,4 +70,13 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
     if name not in _REGISTRY:
         known = ", ".join(sorted(_REGISTRY))
         raise KeyError(f"unknown planner '{name}' (known: {known})")
-    return _REGISTRY[name](scenario)
+    planner = _REGISTRY[name](scenario)
+    settings = scenario.settings.planner
+    labelless = {h.index for h in scenario.simulated.humans if h.settings.sumo_driven}
+    if settings.observation == "inferred" and scenario.humans:
+        planner = InferringPlanner(planner, scenario)  # labels from the HVs' motion
+    elif labelless:  # SUMO drives them: the world has no label to hand over
+        planner = InferringPlanner(planner, scenario, only=labelless)
+    if settings.safety_layer and scenario.humans and scenario.conflict_kind.shares_lane_after:
+        planner = SafetyLayer(planner, scenario)
+    return planner

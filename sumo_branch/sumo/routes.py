@@ -28,6 +28,8 @@ class ControlledVehicle:
         color: SUMO color string (``r,g,b``).
         depart_lane: lane index on the first edge, the one the lane rule of
             :func:`sumo_branch.sumo.geometry.route_path` chooses (it never changes lanes).
+        sumo_model: SUMO vType attributes of a vehicle SUMO's driver model drives
+            (``carFollowModel``, ``sigma`` ...; ``None``: ours sets its speed).
     """
 
     vehicle_id: str
@@ -37,6 +39,7 @@ class ControlledVehicle:
     length_m: float
     color: str
     depart_lane: int = 0
+    sumo_model: tuple[tuple[str, str], ...] | None = None
 
 
 def write_route_file(path: Path, vehicles: list[ControlledVehicle]) -> Path:
@@ -52,6 +55,13 @@ def write_route_file(path: Path, vehicles: list[ControlledVehicle]) -> Path:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     for vehicle in vehicles:
         vtype = f"{CONTROLLED_TYPE}_{vehicle.vehicle_id}"
+        if vehicle.sumo_model is not None:
+            attributes = " ".join(f"{k}={quoteattr(v)}" for k, v in vehicle.sumo_model)
+            lines.append(
+                f'    <vType id="{vtype}" {attributes} speedDev="0" '
+                f'length="{vehicle.length_m:g}" color="{vehicle.color}"/>'
+            )
+            continue
         lines.append(
             f'    <vType id="{vtype}" accel="20" decel="20" emergencyDecel="20" '
             f'sigma="0" speedFactor="1" speedDev="0" length="{vehicle.length_m:g}" '

@@ -225,6 +225,13 @@ class SumoSession:
         vehicle.subscribe(vehicle_id, [_VAR_SPEED, _VAR_DISTANCE])
         self._subscribed.add(vehicle_id)
 
+    def observe(self, vehicle_id: str) -> None:
+        """Subscribe to a vehicle's state and leave SUMO's driver model in charge (its
+        lane changes off: the planner's coordinate is the route's one lane)."""
+        self.api.vehicle.setLaneChangeMode(vehicle_id, LANE_CHANGE_MODE_NONE)
+        self.api.vehicle.subscribe(vehicle_id, [_VAR_SPEED, _VAR_DISTANCE])
+        self._subscribed.add(vehicle_id)
+
     def odometer(self, vehicle_id: str) -> tuple[float, float] | None:
         """``(distance driven since departure [m], speed [m/s])`` or ``None`` if gone."""
         results = self.api.vehicle.getSubscriptionResults(vehicle_id)

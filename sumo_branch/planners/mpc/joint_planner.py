@@ -337,7 +337,10 @@ class JointTreeMpcPlanner:
         k_branch = 0 if seen.branched else branching_step(before[0], human.xi_branch_m)
         if known is not None:
             return HumanModes.single(human.vehicle_id, known, k_branch)
-        prior = self._probability(i, human, seen, observation, before, k_branch)
+        if seen.branched and seen.posterior is not None:  # mode inference's
+            prior = np.asarray(seen.posterior, dtype=float)
+        else:
+            prior = self._probability(i, human, seen, observation, before, k_branch)
         if k_branch >= self.n_steps:  # decides beyond the horizon: one policy suffices
             return HumanModes.single(human.vehicle_id, names[int(np.argmax(prior))], k_branch)
         n_obs = observation_steps(self.scenario.dt_obs_s, self.dt_s)

@@ -822,6 +822,10 @@ class TreeMpcPlanner:
         name = observation.branch
         if name is None and self.config.prescient:
             name = observation.oracle_branch
+        if self.config.prescient:  # it knows the world's whole future decision
+            name = self.kind.prescient_branch(
+                observation, name, self.spec.accel_max_mps2, self.spec.v_max_mps
+            )
         name = self.kind.realised_branch(observation, name)
         if name is None:
             return None
@@ -884,6 +888,8 @@ class TreeMpcPlanner:
     def _base_probabilities(
         self, observation: Observation, k_branch: int
     ) -> tuple[np.ndarray, bool]:
+        if observation.human_branched and observation.branch_posterior is not None:
+            return np.asarray(observation.branch_posterior, dtype=float), False  # inferred
         decision = self.scenario.settings.decision
         branches, fixed = self.spec.branches, self.fixed_probabilities
         prior = self.kind.prior_probabilities(decision, branches, fixed)

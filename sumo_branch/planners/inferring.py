@@ -1,0 +1,188 @@
+"""Mode inference in front of any planner (``planner.observation = "inferred"``).
+
+The world's label of an HV's policy (handed over ``dt_obs`` after branching, the paper's
+assumption) never reaches the planner: :class:`InferringPlanner` replaces it, every
+cycle, by what the AV can tell from the HV's motion (:mod:`sumo_branch.models.inference`):
+
+- before ``s_br`` (seen from the HV's position) there is nothing to infer;
+- at branching the posterior starts from the planner's prior — the decision's fixed
+  probabilities, or the crossing model on the last states before branching;
+- each later cycle adds the observed acceleration since the last one
+  (``(v - v_prev) / dt``) against each policy's prediction on the last cycle's states
+  (with the believed driver, the AV and the HV ahead as they were); updates stop once the
+  AV has left the HV's conflict zone (a stopped HV then goes on, which says nothing
+  about its decision);
+- the posterior goes to the planner as the branch probabilities
+  (``HumanObservation.posterior``), and a policy whose posterior reaches the threshold
+  as the known branch.
+
+The plan's ``info["inference"]`` holds, per HV id, the posterior and the known policy.
+Prescient MPC still reads ``oracle_branch`` (it knows the world's draw).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..models.inference import ModePosterior, predicted_accelerations
+from .base import HumanObservation, Observation, Plan, Planner
+
+if TYPE_CHECKING:
+    from ..scenario import HumanVehicle, Scenario
+
+__all__ = ["InferringPlanner"]
+
+
+class InferringPlanner:
+    """A planner whose HV policy labels come from mode inference.
+
+    Args:
+        inner: the planner that plans on the inferred observations.
+        scenario: the planner's scenario (its belief: policies, driver, decision).
+        only: infer these HVs (indices) and pass the others' labels on (``None``: all).
+    """
+
+    def __init__(self, inner: Planner, scenario: Scenario, only: set[int] | None = None) -> None:
+        self.inner = inner
+        self.only = only
+        self.name = inner.name
+        self.scenario = scenario
+        self.settings = scenario.settings.planner.inference
+        self.kind = scenario.conflict_kind
+        self.dt_sim_s = scenario.settings.step_s
+        self._posteriors: dict[int, ModePosterior] = {}
+        self._pre_branch: dict[int, tuple[float, float, float, float]] = {}
+        self._previous: Observation | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        # everything else (tracing, configuration) is the inner planner's
+        return getattr(self.inner, name)
+
+    def plan(self, observation: Observation) -> Plan:
+        """Plan on ``observation`` with the labels replaced by the inferred ones."""
+        humans = tuple(
+            self._infer(i, human, seen, observation)
+            if self.only is None or i in self.only
+            else seen
+            for i, (human, seen) in enumerate(
+                zip(self.scenario.humans, observation.humans, strict=True)
+            )
+        )
+        first = humans[0] if humans else None
+        inferred = replace(
+            observation,
+            humans=humans,
+            branch=None if first is None else first.branch,
+            branch_posterior=None if first is None else first.posterior,
+        )
+        self._previous = observation
+        plan = self.inner.plan(inferred)
+        summary = {
+            seen.vehicle_id: {
+                "posterior": None
+                if seen.posterior is None
+                else [round(p, 6) for p in seen.posterior],
+                "known": seen.branch,
+            }
+            for i, seen in enumerate(humans)
+            if self.only is None or i in self.only
+        }
+        return replace(plan, info={**plan.info, "inference": summary})
+
+    # -- one HV -----------------------------------------------------------------------
+    def _infer(
+        self, i: int, human: HumanVehicle, seen: HumanObservation, observation: Observation
+    ) -> HumanObservation:
+        if seen.state is None:
+            self._posteriors.pop(i, None)
+            return replace(seen, branch=None, posterior=None)
+        if not seen.branched:
+            self._posteriors.pop(i, None)
+            self._pre_branch[i] = (
+                seen.state.xi_m,
+                seen.state.v_mps,
+                seen.ego_xi_m,
+                observation.ego.v_mps,
+            )
+            return replace(seen, branch=None, posterior=None)
+        posterior = self._posteriors.get(i)
+        if posterior is None:
+            posterior = self._start(i, human, seen, observation)
+            self._posteriors[i] = posterior
+        else:
+            self._update(i, human, posterior, observation)
+        return replace(
+            seen,
+            branch=posterior.known,
+            posterior=tuple(float(p) for p in posterior.probability),
+        )
+
+    def _start(
+        self, i: int, human: HumanVehicle, seen: HumanObservation, observation: Observation
+    ) -> ModePosterior:
+        """The posterior at branching: the planner's prior probabilities."""
+        names = tuple(p.name for p in human.policies)
+        fixed = self.scenario.settings.planner.fixed_probabilities
+        prior = self.kind.prior_probabilities(human.decision, names, fixed)
+        if prior is None:  # the crossing model, on the last states before branching
+            assert seen.state is not None
+            xi_h, v_h, xi_a, v_a = self._pre_branch.get(
+                i, (seen.state.xi_m, seen.state.v_mps, seen.ego_xi_m, observation.ego.v_mps)
+            )
+            p_cross = self.kind.crossing_probability(self.scenario, xi_h, v_h, xi_a, v_a, human)
+            prior = np.asarray(self.kind.model_probabilities(names, p_cross), dtype=float)
+        s = self.settings
+        return ModePosterior.start(names, prior, s.sigma_mps2, s.floor, s.threshold)
+
+    def _update(
+        self, i: int, human: HumanVehicle, posterior: ModePosterior, observation: Observation
+    ) -> None:
+        """Bayes with the acceleration observed since the last cycle."""
+        previous = self._previous
+        if previous is None:
+            return
+        before, now = previous.humans[i], observation.humans[i]
+        if before.state is None or now.state is None or not before.branched:
+            return
+        dt = observation.t_s - previous.t_s
+        if dt <= 0.0:
+            return
+        if self.kind.resumed_policy(human.decision) is not None and self._av_cleared(
+            human, before.ego_xi_m
+        ):
+            return  # a stopped HV goes on now: its motion no longer tells its decision
+        observed = (now.state.v_mps - before.state.v_mps) / dt
+        predicted = predicted_accelerations(
+            human.policies,
+            human.settings.driver.params(),
+            before.state.xi_m,
+            before.state.v_mps,
+            before.ego_xi_m,
+            previous.ego.v_mps,
+            self.dt_sim_s,
+            hv_ahead=self._hv_ahead(i, previous),
+        )
+        posterior.update(observed, predicted)
+
+    def _av_cleared(self, human: HumanVehicle, ego_xi_m: float) -> bool:
+        """The AV's rear has left the conflict zone on its route."""
+        length = self.scenario.settings.ego.length_m
+        return ego_xi_m - length > human.ego_conflict.zone_length_m
+
+    def _hv_ahead(self, i: int, observation: Observation) -> tuple[float, float] | None:
+        """The nearest HV ahead of HV ``i`` on its lane in ``observation`` (``None``: none)."""
+        own = observation.humans[i].state
+        if own is None:
+            return None
+        lane = self.scenario.humans[i].lane_key
+        best: tuple[float, float] | None = None
+        for j, other in enumerate(self.scenario.humans):
+            state = observation.humans[j].state
+            if j == i or state is None or other.lane_key != lane or state.xi_m <= own.xi_m:
+                continue
+            if best is None or state.xi_m < best[0]:
+                best = (state.xi_m, state.v_mps)
+        return best
