@@ -1053,6 +1053,16 @@ def _check_steps(path: Path, settings: ScenarioFile) -> None:
             )
     if settings.duration_s < step:
         raise ScenarioError(path, "duration_s", "shorter than one step")
+    single = len(settings.humans) == 1
+    for index, human in enumerate(settings.humans):
+        ratio = human.reaction_delay_s / step
+        if abs(ratio - round(ratio)) > 1e-9:
+            field = "human" if single else f"humans[{index}]"
+            raise ScenarioError(
+                path,
+                f"{field}.reaction_delay_s",
+                f"{human.reaction_delay_s:g} s is not a multiple of the SUMO step {step:g} s",
+            )
 
 
 def build_scenario(path: Path, data: dict[str, Any]) -> Scenario:

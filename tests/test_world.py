@@ -1,0 +1,221 @@
+"""What the AV knows and what the world does (issue 14): ``[world]`` settings, the
+world's reaction delay and noise, SUMO-driven HVs, mode inference, the safety layer and
+a Prescient that knows when the red light turns green."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sumo_branch.agents import WorldResponse
+from sumo_branch.cosim import run_episode
+from sumo_branch.kinds.light import earliest_arrival_s
+from sumo_branch.models.humans import DriverParams, HumanPolicy, PolicyKind
+from sumo_branch.models.inference import ModePosterior, floored, predicted_accelerations
+from sumo_branch.planners.registry import make_planner
+from sumo_branch.planners.safety_layer import SafetyLayer, stops_behind
+from sumo_branch.scenario import ScenarioError, load_scenario
+from tests.conftest import ScriptedPlanner
+
+TAILGATER = {"world.human.driver.d_ref_m": 8.0}
+
+
+# -- [world] settings -----------------------------------------------------------------
+def test_world_changes_only_the_simulated_hv() -> None:
+    scenario = load_scenario("merge", **TAILGATER)
+    assert scenario.humans[0].settings.driver.d_ref_m == 12.0  # the planner's belief
+    assert scenario.simulated.humans[0].settings.driver.d_ref_m == 8.0
+    # a random initial state moves the world's vehicles with the belief's
+    drawn = scenario.with_random_initial(3)
+    assert drawn.simulated.humans[0].settings.depart_pos_m == drawn.humans[0].settings.depart_pos_m
+    assert drawn.simulated.humans[0].settings.driver.d_ref_m == 8.0
+    assert load_scenario("merge").world is None
+
+
+def test_the_world_drives_the_simulated_hv() -> None:
+    """At 0 s the HV tracks v_ref_before with the world's gain: u = K_v (v_ref - v)."""
+    over = {"world.human.driver.k_v": 1.1, "human.depart_speed_mps": 10.0}
+    result = run_episode(
+        load_scenario("merge", **over), ScriptedPlanner(lambda t: 0.0), stop_at_s=0.5
+    )
+    u0 = float(result.records["human_u_mps2"].iloc[0])
+    assert u0 == pytest.approx(1.1 * (12.0 - 10.0))  # the belief's 0.6 would give 1.2
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"world.ego.v_ref_mps": 3.0}, "world"),
+        ({"world.human.driver.d_ref_m": -1.0}, "world.human.driver.d_ref_m"),
+        ({"world.human.reaction_delay_s": 0.05}, "world.human.reaction_delay_s"),
+        ({"human.reaction_delay_s": 0.5}, "human.reaction_delay_s"),
+        ({"human.accel_noise_mps2": 0.5}, "human.accel_noise_mps2"),
+        ({"world.decision.kind": "crossing"}, "world.decision.v_cross_mps"),
+    ],
+)
+def test_bad_world_settings_name_the_field(overrides: dict[str, object], field: str) -> None:
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("merge", **overrides)
+    assert err.value.field == field
+    assert "merge.toml" in str(err.value)
+
+
+def test_world_response_delays_by_whole_steps_and_adds_noise() -> None:
+    delayed = WorldResponse(0.2, 0.0, 0.1, np.random.default_rng(0))
+    applied = [delayed(u, 10.0, 0.1) for u in (1.0, 2.0, 3.0, 4.0, 5.0)]
+    assert applied == [1.0, 1.0, 1.0, 2.0, 3.0]  # command k applied at step k + 2
+    noisy = WorldResponse(0.0, 0.5, 0.1, np.random.default_rng(0))
+    draws = np.array([noisy(0.0, 50.0, 0.1) for _ in range(4000)])
+    assert abs(draws.mean()) < 0.03 and draws.std() == pytest.approx(0.5, rel=0.05)
+    stopped = WorldResponse(0.0, 0.5, 0.1, np.random.default_rng(1))
+    assert min(stopped(-1.0, 0.05, 0.1) for _ in range(200)) >= -0.05 / 0.1  # never reverses
+
+
+# -- mode inference -------------------------------------------------------------------
+def test_one_bayes_update_by_hand() -> None:
+    """Two modes, equal prior, the observation on mode 0's prediction:
+    p0 = 1 / (1 + exp(-(u0 - u1)^2 / (2 sigma^2)))."""
+    posterior = ModePosterior.start(("a", "b"), (0.5, 0.5), 0.5, 0.0, 0.95)
+    posterior.update(1.0, np.array([1.0, 0.4]))
+    expected = 1.0 / (1.0 + math.exp(-(0.6**2) / (2 * 0.5**2)))
+    assert posterior.probability[0] == pytest.approx(expected)
+    assert posterior.known is None  # 0.67 < 0.95
+    for _ in range(5):
+        posterior.update(1.0, np.array([1.0, 0.4]))
+    assert posterior.known == "a"
+
+
+def test_the_floor_keeps_every_mode_alive() -> None:
+    posterior = ModePosterior.start(("a", "b", "c"), (0.3, 0.4, 0.3), 0.3, 0.01, 0.95)
+    for _ in range(30):
+        posterior.update(2.0, np.array([2.0, -1.0, -3.0]))
+    assert posterior.probability.min() == pytest.approx(0.01)
+    assert posterior.probability.sum() == pytest.approx(1.0)
+    for _ in range(30):  # the evidence turns: the floored mode comes back
+        posterior.update(-3.0, np.array([2.0, -1.0, -3.0]))
+    assert posterior.known == "c"
+    # the others keep their ratio: 0.98 and 0.02 share the 0.99 left
+    assert floored(np.array([0.98, 0.02, 0.0]), 0.01) == pytest.approx([0.9702, 0.0198, 0.01])
+
+
+def test_predictions_are_the_policies_of_the_simulator() -> None:
+    params = DriverParams()
+    fast = HumanPolicy("fast", PolicyKind.FOLLOW, v_ref_mps=15.0)
+    slow = HumanPolicy("slow", PolicyKind.FOLLOW, v_ref_mps=8.0)
+    u = predicted_accelerations((fast, slow), params, -40.0, 12.0, -80.0, 12.0, 0.1)
+    assert u == pytest.approx([params.k_v * 3.0, -min(params.k_v * 4.0, params.brake_limit_mps2)])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario_name", ["merge", "intersection"])
+def test_inference_identifies_the_policy_in_the_belief_s_own_world(scenario_name: str) -> None:
+    """Noise-free world = belief: the inferred policy is never wrong, and it is known
+    within the episode for every seed where the HV branched."""
+    scenario = load_scenario(
+        scenario_name, **{"planner.name": "branch", "planner.observation": "inferred"}
+    )
+    # seeds whose HVs take every policy: keep / fast / slow; stop x 3 / cross
+    seeds = {"merge": (0, 3, 4), "intersection": (0, 1, 3)}[scenario_name]
+    decided = 0
+    for seed in seeds:
+        summary = run_episode(scenario.with_random_initial(seed), seed=seed).summary
+        assert not summary["collision"]
+        assert summary["inference_wrong"] == 0
+        assert summary["inference_wrong_cycles"] == 0
+        decided += summary["inference_delay_s"] is not None
+    assert decided == 3
+
+
+# -- SUMO-driven HVs ------------------------------------------------------------------
+@pytest.mark.slow
+def test_a_sumo_driven_hv_interacts_and_is_inferred() -> None:
+    scenario = load_scenario("merge", **{"planner.name": "branch", "world.human.driver": "sumo"})
+    assert scenario.simulated.humans[0].settings.sumo is not None
+    result = run_episode(scenario, seed=0)
+    summary, records = result.summary, result.records
+    assert summary["hv_decision"] == "sumo"
+    assert not summary["collision"] and not summary["sumo_collisions"]
+    assert set(records["human_policy"]) == {"sumo"}
+    # SUMO moved it (it is not frozen) and no label reached the planner: inferred
+    assert records["human_xi_m"].max() > records["human_xi_m"].iloc[0] + 100.0
+    assert "inference" in summary and summary["inference"]["human"]["truth"] is None
+
+
+# -- the safety layer -----------------------------------------------------------------
+def test_front_invariant_by_hand() -> None:
+    """AV 20 m/s braking 8 m/s^2 stops in 25 m; HV 20 m/s braking 4 m/s^2 in 50 m."""
+    # HV front 30 m ahead, 5 m long: its rear stops at 30 + 50 - 5 = 75 m; the AV,
+    # holding 0 m/s^2 for 0.2 s, stops at 4 + 25 = 29 m: holds.
+    assert stops_behind(0.0, 20.0, 0.0, 0.2, 8.0, 30.0, 20.0, 4.0, 5.0)
+    # a stopped HV 20 m ahead: rear at 15 m; the AV stops at 29 m: broken
+    assert not stops_behind(0.0, 20.0, 0.0, 0.2, 8.0, 20.0, 0.0, 4.0, 5.0)
+    # braking now: 20^2 / 16 = 25 m minus what the 0.2 s at -8 saves: 25 m - still broken
+    assert not stops_behind(0.0, 20.0, -8.0, 0.2, 8.0, 20.0, 0.0, 4.0, 5.0)
+    assert stops_behind(0.0, 20.0, -8.0, 0.2, 8.0, 31.0, 0.0, 4.0, 5.0)  # rear 26 m
+
+
+def test_the_safety_layer_wraps_the_merge_only() -> None:
+    merge = make_planner("branch", load_scenario("merge", **{"planner.deadline_ms": math.inf}))
+    assert isinstance(merge, SafetyLayer)
+    off = load_scenario("merge", **{"planner.safety_layer": False})
+    assert not isinstance(make_planner("idm", off), SafetyLayer)
+    assert not isinstance(make_planner("idm", load_scenario("intersection")), SafetyLayer)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 12])
+def test_the_tailgater_no_longer_hits_the_av(seed: int) -> None:
+    """The issue's case: an HV keeping 8 m instead of the believed 12 m. Without the
+    layer the fallback's braking makes it rear-end the AV; with it, the AV drives on."""
+    over = {**TAILGATER, "planner.name": "branch"}
+    without = load_scenario("merge", **over, **{"planner.safety_layer": False})
+    assert run_episode(without.with_random_initial(seed), seed=seed).summary["collision"]
+    with_layer = load_scenario("merge", **over).with_random_initial(seed)
+    summary = run_episode(with_layer, seed=seed).summary
+    assert not summary["collision"] and not summary["sumo_collisions"]
+    assert summary["safety_overrides"] > 0
+    assert summary["min_gap_m"] > 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "world",
+    [
+        {"world.human.reaction_delay_s": 0.5},
+        {"world.human.accel_noise_mps2": 0.5},
+        {"world.human.driver.brake_limit_mps2": 2.0},
+    ],
+    ids=["delay", "noise", "courtesy"],
+)
+def test_robustness_cells_without_collision(world: dict[str, float]) -> None:
+    """A subset of the robustness study's cells: Branch, 3 random initial states each."""
+    scenario = load_scenario("merge", **world, **{"planner.name": "branch"})
+    for seed in range(3):
+        summary = run_episode(scenario.with_random_initial(seed), seed=seed).summary
+        assert not summary["collision"], (world, seed, summary["min_gap_m"])
+
+
+# -- Prescient knows the light's switch ---------------------------------------------------
+def test_earliest_arrival_by_hand() -> None:
+    assert earliest_arrival_s(0.0, 10.0, 3.0, 25.0) == 0.0
+    # 10 m/s, 3 m/s^2: 10 t + 1.5 t^2 = 26 m at t = 2 s
+    assert earliest_arrival_s(26.0, 10.0, 3.0, 25.0) == pytest.approx(2.0)
+    # capped at 12 m/s after 2/3 s (7.33 m): the rest at 12 m/s
+    assert earliest_arrival_s(31.3333333, 10.0, 3.0, 12.0) == pytest.approx(2 / 3 + 2.0)
+
+
+@pytest.mark.slow
+def test_prescient_is_a_lower_bound_at_a_sure_red_light() -> None:
+    """p_red = 1 with Branch assuming 0.5: Prescient, knowing when the red turns green,
+    is never worse than Branch (before, it planned as if red lasted forever)."""
+    over = {"decision.p_red": 1.0, "decision.assumed_p_red": 0.5}
+    for seed in range(2):
+        costs = {}
+        for name in ("prescient", "branch"):
+            scenario = load_scenario("traffic_light", **over, **{"planner.name": name})
+            summary = run_episode(scenario.with_random_initial(seed), seed=seed).summary
+            assert not summary["red_light_violation"]
+            costs[name] = summary["closed_loop_cost"]
+        assert costs["prescient"] <= costs["branch"] + 1e-6, costs
