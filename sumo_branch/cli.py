@@ -210,6 +210,17 @@ def _format_summary(summary: dict[str, Any]) -> str:
         f"{number(solve['median'], ' ms', 3)}, p95 {number(solve['p95'], ' ms', 3)}, max "
         f"{number(solve['max'], ' ms', 3)}; solver failures {summary['solver_failures']}",
     ]
+    if summary.get("fallbacks") or summary.get("safety_overrides"):
+        lines.append(
+            f"  fallbacks          {summary.get('fallbacks', 0)} cycles; safety layer "
+            f"overrides {summary.get('safety_overrides', 0)}"
+        )
+    for vehicle_id, seen in (summary.get("inference") or {}).items():
+        decided = seen["decided"] or "never sure"
+        after = "" if seen["t_decide_s"] is None else f" {seen['t_decide_s']:.1f} s after s_br"
+        truth = "SUMO-driven" if seen["truth"] is None else f"world: {seen['truth']}"
+        wrong = ", WRONG" if seen["wrong"] else ""
+        lines.append(f"  inferred {vehicle_id:<10}{decided}{after} ({truth}{wrong})")
     if summary.get("initial"):
         drawn = ", ".join(f"{key} {value:g}" for key, value in summary["initial"].items())
         lines.insert(1, f"  random initial     {drawn}")

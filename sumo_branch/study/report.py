@@ -51,6 +51,27 @@ def t_quantile_975(dof: int) -> float:
     return z + (z**3 + z) / (4 * dof) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * dof**2)
 
 
+def rate_upper_95(events: int, trials: int) -> float:
+    """One-sided 95 % upper confidence bound of a rate from ``events`` in ``trials``
+    (Clopper-Pearson, exact): the ``p`` at which seeing ``events`` or fewer has
+    probability 5 %; ``1 - 0.05^(1/n)`` (about ``3 / n``) with no event."""
+    if trials <= 0:
+        return math.nan
+    if events >= trials:
+        return 1.0
+
+    def tail(p: float) -> float:  # P(X <= events), X ~ Binomial(trials, p)
+        return sum(
+            math.comb(trials, i) * p**i * (1.0 - p) ** (trials - i) for i in range(events + 1)
+        )
+
+    low, high = events / trials, 1.0
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if tail(mid) > 0.05 else (low, mid)
+    return high
+
+
 def mean_ci(values: pd.Series | Sequence[float]) -> tuple[float, float, int]:
     """Mean, half-width of its 95 % confidence interval, number of values (NaNs dropped)."""
     array = np.asarray(pd.Series(values, dtype="float64").dropna(), dtype=float)
@@ -121,6 +142,8 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
     Columns: the group columns, ``episodes``, ``failed_episodes``, for each measure
     ``<measure>_mean``, ``<measure>_ci95``, ``<measure>_n`` (over the initial states,
     see :func:`initial_state_values`), ``collisions`` (episodes with one),
+    ``collision_rate_ub95`` (its one-sided 95 % upper bound, :func:`rate_upper_95`),
+    ``safety_overrides`` and ``fallbacks`` (cycles, summed),
     ``red_light_violations``, ``solver_failures``, ``deadline_cuts`` (cycles the planning
     deadline cut, summed), ``solve_ms_median``, ``solve_ms_p95``.
     """
@@ -139,6 +162,9 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
             mean, half, n = mean_ci(initial_state_values(group, measure))
             row[f"{measure}_mean"], row[f"{measure}_ci95"], row[f"{measure}_n"] = mean, half, n
         row["collisions"] = _count(ok, "collision")
+        row["collision_rate_ub95"] = rate_upper_95(row["collisions"], len(ok))
+        row["safety_overrides"] = _count(ok, "safety_overrides")
+        row["fallbacks"] = _count(ok, "fallbacks")
         row["red_light_violations"] = _count(ok, "red_light_violation")
         row["solver_failures"] = _count(ok, "solver_failures")
         row["deadline_cuts"] = _count(ok, "deadline_cuts")
@@ -185,7 +211,7 @@ def format_report(results: StudyResults, *, markdown: bool = False) -> str:
     headings = ["scenario", "variant", *grid_keys, "n", "failed"]
     headings += ["seeds"] if enumerated else []  # initial states with every outcome finished
     headings += [f"{name}" + (f" [{unit}]" if unit else "") for name, unit in MEASURES.values()]
-    headings += ["collisions", "red-light", "solver fail", "solve ms med/p95"]
+    headings += ["collisions", "≤95%", "red-light", "solver fail", "solve ms med/p95"]
     lines = []
     for _, row in summary.iterrows():
         cells = [str(row["scenario"]), str(row["variant"])]
@@ -194,7 +220,8 @@ def format_report(results: StudyResults, *, markdown: bool = False) -> str:
         cells += [str(row["closed_loop_cost_n"])] if enumerated else []
         for measure in MEASURES:
             cells.append(_pm(row[f"{measure}_mean"], row[f"{measure}_ci95"]))
-        cells += [str(row["collisions"]), str(row["red_light_violations"])]
+        cells += [str(row["collisions"]), f"{100 * row['collision_rate_ub95']:.1f}%"]
+        cells += [str(row["red_light_violations"])]
         cells += [str(row["solver_failures"])]
         cells.append(f"{_num(row['solve_ms_median'])}/{_num(row['solve_ms_p95'])}")
         lines.append(cells)

@@ -1,0 +1,149 @@
+"""The robustness study's table and figure: each world against the nominal one.
+
+Usage (after ``sumo-branch study robustness --out runs/robustness``)::
+
+    python analysis/robustness.py runs/robustness --out docs/figures/
+
+Prints a Markdown table, one row per planner variant and world (the study's ``world``
+grid key): episodes, collisions with their one-sided 95 % upper bound, safety-layer
+overrides and fallbacks per 100 planning cycles, the smallest gap, mode inference's
+wrong decisions and mean time to decide, the mean closed-loop cost and its paired
+difference from the nominal world (same variant, same seeds) with a 95 % CI. Writes
+``<study>_robustness.png`` and ``.pdf``: that difference per world, one marker per
+variant, collisions written above.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sumo_branch.study import load_study
+from sumo_branch.study.report import mean_ci, rate_upper_95
+
+WORLD_KEY = "world"
+NOMINAL = "nominal"
+
+
+def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """One row per variant x world (see the module docstring for the columns)."""
+    ok = episodes[episodes["status"] == "ok"]
+    rows = []
+    for (variant, world), group in ok.groupby(["variant", WORLD_KEY], sort=False):
+        nominal = ok[(ok["variant"] == variant) & (ok[WORLD_KEY] == NOMINAL)]
+        paired = group.set_index("seed")["closed_loop_cost"].sub(
+            nominal.set_index("seed")["closed_loop_cost"]
+        )
+        diff, diff_ci, pairs = mean_ci(paired.dropna())
+        cost, cost_ci, _ = mean_ci(group["closed_loop_cost"])
+        cycles = pd.to_numeric(group["planning_cycles"]).sum()
+        collisions = int(group["collision"].astype(bool).sum())
+        row = {
+            "variant": variant,
+            "world": world,
+            "episodes": len(group),
+            "collisions": collisions,
+            "collision_ub95_pct": 100 * rate_upper_95(collisions, len(group)),
+            "overrides_per_100": 100 * _sum(group, "safety_overrides") / cycles,
+            "fallbacks_per_100": 100 * _sum(group, "fallbacks") / cycles,
+            "min_gap_m": float(pd.to_numeric(group["min_gap_m"]).min()),
+            "inference_wrong": _sum(group, "inference_wrong"),
+            "inference_delay_s": float(pd.to_numeric(group.get("inference_delay_s"), errors="coerce").mean())
+            if "inference_delay_s" in group
+            else math.nan,
+            "cost": cost,
+            "cost_ci95": cost_ci,
+            "vs_nominal": diff,
+            "vs_nominal_ci95": diff_ci,
+            "pairs": pairs,
+        }
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _sum(group: pd.DataFrame, column: str) -> float:
+    if column not in group:
+        return 0.0
+    return float(pd.to_numeric(group[column], errors="coerce").fillna(0).sum())
+
+
+def markdown(table: pd.DataFrame) -> str:
+    """The table as Markdown."""
+    head = (
+        "| variant | world | n | collisions (95 % ub) | overrides / fallbacks per 100 cycles "
+        "| min gap [m] | inference wrong / delay [s] | cost | vs nominal |"
+    )
+    lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for _, r in table.iterrows():
+        delay = "-" if math.isnan(r["inference_delay_s"]) else f"{r['inference_delay_s']:.2f}"
+        wrong = int(r["inference_wrong"])
+        lines.append(
+            f"| {r['variant']} | {r['world']} | {r['episodes']} "
+            f"| {r['collisions']} (≤ {r['collision_ub95_pct']:.1f} %) "
+            f"| {r['overrides_per_100']:.1f} / {r['fallbacks_per_100']:.1f} "
+            f"| {r['min_gap_m']:.2f} | {wrong} / {delay} "
+            f"| {r['cost']:.1f} ± {r['cost_ci95']:.1f} "
+            f"| {r['vs_nominal']:+.1f} ± {r['vs_nominal_ci95']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def figure(table: pd.DataFrame, path: Path) -> list[Path]:
+    """The cost difference from the nominal world per world and variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    worlds = list(dict.fromkeys(table["world"]))
+    variants = list(dict.fromkeys(table["variant"]))
+    fig, ax = plt.subplots(figsize=(9.0, 4.2))
+    width = 0.8 / max(1, len(variants))
+    for v, variant in enumerate(variants):
+        part = table[table["variant"] == variant].set_index("world").reindex(worlds)
+        x = np.arange(len(worlds)) + (v - (len(variants) - 1) / 2) * width
+        ax.errorbar(
+            x, part["vs_nominal"], yerr=part["vs_nominal_ci95"], fmt="o", capsize=3, label=variant
+        )
+        for xi, (_, r) in zip(x, part.iterrows(), strict=True):
+            if r["collisions"] > 0:
+                ax.annotate(f"{int(r['collisions'])} coll.", (xi, r["vs_nominal"]), color="red")
+    ax.axhline(0.0, color="grey", lw=0.8)
+    ax.set_xticks(np.arange(len(worlds)), worlds, rotation=20)
+    n = int(table["episodes"].min())
+    collisions = int(table["collisions"].sum())
+    ax.set_ylabel("closed-loop cost − nominal world (paired)")
+    ax.set_title(
+        f"World vs belief on the merge: {collisions} collisions in "
+        f"{int(table['episodes'].sum())} episodes (≥ {n} per cell)"
+    )
+    ax.legend()
+    fig.tight_layout()
+    written = []
+    for suffix in (".png", ".pdf"):
+        out = path.with_suffix(suffix)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=130)
+        written.append(out)
+    plt.close(fig)
+    return written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("directory", type=Path, help="robustness study directory")
+    parser.add_argument("--out", type=Path, default=Path("figures"), help="figure folder")
+    args = parser.parse_args()
+    results = load_study(args.directory)
+    table = robustness_table(results.episodes)
+    print(markdown(table))
+    for path in figure(table, args.out / f"{results.name}_robustness"):
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
