@@ -52,7 +52,9 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
             "fallbacks_per_100": 100 * _sum(group, "fallbacks") / cycles,
             "min_gap_m": float(pd.to_numeric(group["min_gap_m"]).min()),
             "inference_wrong": _sum(group, "inference_wrong"),
-            "inference_delay_s": float(pd.to_numeric(group.get("inference_delay_s"), errors="coerce").mean())
+            "inference_delay_s": float(
+                pd.to_numeric(group.get("inference_delay_s"), errors="coerce").mean()
+            )
             if "inference_delay_s" in group
             else math.nan,
             "cost": cost,

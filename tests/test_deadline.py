@@ -17,6 +17,7 @@ import pytest
 
 from benchmarks.problems import Case, load_cases
 from sumo_branch.planners import make_planner
+from sumo_branch.planners.base import innermost
 from sumo_branch.planners.mpc import CONFIGS, TreeMpcPlanner
 from sumo_branch.planners.mpc.cycle import SolverRoute
 from sumo_branch.planners.mpc.deadline import Budget
@@ -34,7 +35,7 @@ def cases() -> dict[str, Case]:
 
 
 def _planner(case: Case, name: str = "branch") -> TreeMpcPlanner:
-    planner = make_planner(name, case.load_scenario())
+    planner = innermost(make_planner(name, case.load_scenario()))  # the MPC itself
     assert isinstance(planner, TreeMpcPlanner)
     return planner
 

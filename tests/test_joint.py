@@ -83,7 +83,9 @@ def test_kept_scenarios_cover_every_policy_of_every_hv() -> None:
 def stream_plan():  # type: ignore[no-untyped-def]
     """The plan at 2.0 s of the whole tree, searched without a deadline (the cycles
     before it at the default one, so that the fixture takes seconds, not minutes)."""
-    scenario = load_scenario("merge_stream")
+    # the labels dt_obs after branching (not the scenario's inference, sure within
+    # 0.2-0.3 s): at 2.0 s the tree still spans several HVs' modes
+    scenario = load_scenario("merge_stream", **{"planner.observation": "oracle"})
     planner = make_planner("branch", scenario)
     plans = {}
 

@@ -219,3 +219,24 @@ def test_prescient_is_a_lower_bound_at_a_sure_red_light() -> None:
             assert not summary["red_light_violation"]
             costs[name] = summary["closed_loop_cost"]
         assert costs["prescient"] <= costs["branch"] + 1e-6, costs
+
+
+# -- the study's collision bound --------------------------------------------------------
+def test_collision_upper_bound_is_clopper_pearson() -> None:
+    from sumo_branch.study.report import rate_upper_95
+
+    assert rate_upper_95(0, 200) == pytest.approx(1 - 0.05 ** (1 / 200))  # ~3 / n
+    assert rate_upper_95(1, 10) == pytest.approx(0.3942, abs=1e-4)  # the table value
+    assert rate_upper_95(5, 5) == 1.0
+    assert math.isnan(rate_upper_95(0, 0))
+
+
+def test_a_wrapped_planner_s_settings_are_the_inner_planner_s() -> None:
+    """``make_planner`` may wrap (inference, safety layer): setting the deadline on
+    what it returns must set the planner's, not a copy on the wrapper."""
+    scenario = load_scenario("merge", **{"planner.observation": "inferred"})
+    planner = make_planner("branch", scenario)
+    inner = planner.inner.inner  # SafetyLayer(InferringPlanner(TreeMpcPlanner))
+    planner.deadline_ms = 12.5
+    assert inner.deadline_ms == 12.5 and planner.deadline_ms == 12.5
+    assert "deadline_ms" not in vars(planner)

@@ -222,3 +222,55 @@ class Planner(Protocol):
     def plan(self, observation: Observation) -> Plan:
         """Plan one cycle."""
         ...
+
+
+class PlannerWrapper:
+    """A planner around another one (mode inference, the safety layer).
+
+    Attributes it does not hold itself (``OWN``) are the inner planner's, read *and*
+    written: ``wrapped.deadline_ms = inf`` sets the inner planner's deadline, as it
+    would without the wrapper.
+    """
+
+    OWN: frozenset[str] = frozenset({"inner", "name"})
+
+    def __init__(self, inner: Planner) -> None:
+        self.inner = inner
+        self.name = inner.name
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (copying, unpickling)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in type(self).OWN:
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.inner, name, value)
+
+
+def innermost(planner: Planner) -> Planner:
+    """The planner inside every :class:`PlannerWrapper` around it."""
+    while isinstance(planner, PlannerWrapper):
+        planner = planner.inner
+    return planner
+
+
+def observed_humans(observation: Observation) -> tuple[HumanObservation, ...]:
+    """Every HV of an observation; one built from the one-HV fields (``human`` ...)
+    where ``humans`` is empty (an observation made for a one-HV planner)."""
+    if observation.humans or observation.human is None:
+        return observation.humans
+    return (
+        HumanObservation(
+            vehicle_id="human",
+            state=observation.human,
+            ego_xi_m=observation.ego.xi_m,
+            branched=observation.human_branched,
+            t_branch_s=observation.t_branch_s,
+            branch=observation.branch,
+            oracle_branch=observation.oracle_branch,
+            posterior=observation.branch_posterior,
+        ),
+    )

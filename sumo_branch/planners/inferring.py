@@ -23,12 +23,19 @@ Prescient MPC still reads ``oracle_branch`` (it knows the world's draw).
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..models.inference import ModePosterior, predicted_accelerations
-from .base import HumanObservation, Observation, Plan, Planner
+from .base import (
+    HumanObservation,
+    Observation,
+    Plan,
+    Planner,
+    PlannerWrapper,
+    observed_humans,
+)
 
 if TYPE_CHECKING:
     from ..scenario import HumanVehicle, Scenario
@@ -36,7 +43,7 @@ if TYPE_CHECKING:
 __all__ = ["InferringPlanner"]
 
 
-class InferringPlanner:
+class InferringPlanner(PlannerWrapper):
     """A planner whose HV policy labels come from mode inference.
 
     Args:
@@ -57,28 +64,26 @@ class InferringPlanner:
         self._pre_branch: dict[int, tuple[float, float, float, float]] = {}
         self._previous: Observation | None = None
 
-    def __getattr__(self, name: str) -> Any:
-        # everything else (tracing, configuration) is the inner planner's
-        return getattr(self.inner, name)
-
     def plan(self, observation: Observation) -> Plan:
         """Plan on ``observation`` with the labels replaced by the inferred ones."""
+        if len(observed_humans(observation)) != len(self.scenario.humans):
+            return self.inner.plan(observation)  # no HV observed: nothing to infer
         humans = tuple(
             self._infer(i, human, seen, observation)
             if self.only is None or i in self.only
             else seen
             for i, (human, seen) in enumerate(
-                zip(self.scenario.humans, observation.humans, strict=True)
+                zip(self.scenario.humans, observed_humans(observation), strict=True)
             )
         )
         first = humans[0] if humans else None
         inferred = replace(
             observation,
-            humans=humans,
+            humans=humans if observation.humans else (),
             branch=None if first is None else first.branch,
             branch_posterior=None if first is None else first.posterior,
         )
-        self._previous = observation
+        self._previous = replace(observation, humans=observed_humans(observation))
         plan = self.inner.plan(inferred)
         summary = {
             seen.vehicle_id: {
@@ -144,7 +149,7 @@ class InferringPlanner:
         previous = self._previous
         if previous is None:
             return
-        before, now = previous.humans[i], observation.humans[i]
+        before, now = previous.humans[i], observed_humans(observation)[i]
         if before.state is None or now.state is None or not before.branched:
             return
         dt = observation.t_s - previous.t_s

@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
-from .base import Observation, Plan, Planner
+from .base import Observation, Plan, Planner, PlannerWrapper, observed_humans
 
 if TYPE_CHECKING:
     from ..scenario import Scenario
@@ -80,7 +80,7 @@ def stops_behind(
     return stop_a + min_gap_m <= stop_h - length_h_m
 
 
-class SafetyLayer:
+class SafetyLayer(PlannerWrapper):
     """Any planner, with the front invariant and the rear rule applied to its input.
 
     Args:
@@ -88,9 +88,19 @@ class SafetyLayer:
         scenario: its scenario (the belief: limits, lengths, the conflicts).
     """
 
+    OWN = PlannerWrapper.OWN | {
+        "scenario",
+        "active",
+        "period_s",
+        "brake_max",
+        "comfort_brake",
+        "accel_max",
+        "v_ref",
+        "overrides",
+    }
+
     def __init__(self, inner: Planner, scenario: Scenario) -> None:
-        self.inner = inner
-        self.name = inner.name
+        super().__init__(inner)
         self.scenario = scenario
         self.active = bool(scenario.humans) and scenario.conflict_kind.shares_lane_after
         ego = scenario.settings.ego
@@ -100,9 +110,6 @@ class SafetyLayer:
         self.accel_max = ego.accel_max_mps2
         self.v_ref = ego.v_ref_mps
         self.overrides = 0
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)
 
     def plan(self, observation: Observation) -> Plan:
         """The inner planner's plan, its first input overridden where a rule says so."""
@@ -140,7 +147,8 @@ class SafetyLayer:
         leaders: list[tuple[float, float, float, float]] = []
         followers: list[int] = []
         for i, (human, seen) in enumerate(
-            zip(self.scenario.humans, observation.humans, strict=True)
+            # an observation without HVs (none left, none seen) has no neighbours
+            zip(self.scenario.humans, observed_humans(observation), strict=False)
         ):
             if seen.state is None:
                 continue
