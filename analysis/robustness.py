@@ -5,7 +5,8 @@ Usage (after ``sumo-branch study robustness --out runs/robustness``)::
     python analysis/robustness.py runs/robustness --out docs/figures/
 
 Prints a Markdown table, one row per planner variant and world (the study's ``world``
-grid key): episodes, collisions with their one-sided 95 % upper bound, safety-layer
+grid key): finished episodes (and failed ones: a cell with failures is incomplete),
+collisions with their one-sided 95 % upper bound, safety-layer
 overrides and fallbacks per 100 planning cycles, the smallest gap, mode inference's
 wrong decisions and mean time to decide, the mean closed-loop cost and its paired
 difference from the nominal world (same variant, same seeds) with a 95 % CI. Writes
@@ -33,7 +34,30 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
     """One row per variant x world (see the module docstring for the columns)."""
     ok = episodes[episodes["status"] == "ok"]
     rows = []
-    for (variant, world), group in ok.groupby(["variant", WORLD_KEY], sort=False):
+    for (variant, world), every in episodes.groupby(["variant", WORLD_KEY], sort=False):
+        group = every[every["status"] == "ok"]
+        if group.empty:  # every episode of the cell failed: say so, do not drop it
+            rows.append(
+                {
+                    "variant": variant,
+                    "world": world,
+                    "episodes": 0,
+                    "failed": len(every),
+                    "collisions": 0,
+                    "collision_ub95_pct": math.nan,
+                    "overrides_per_100": math.nan,
+                    "fallbacks_per_100": math.nan,
+                    "min_gap_m": math.nan,
+                    "inference_wrong": 0,
+                    "inference_delay_s": math.nan,
+                    "cost": math.nan,
+                    "cost_ci95": math.nan,
+                    "vs_nominal": math.nan,
+                    "vs_nominal_ci95": math.nan,
+                    "pairs": 0,
+                }
+            )
+            continue
         nominal = ok[(ok["variant"] == variant) & (ok[WORLD_KEY] == NOMINAL)]
         paired = group.set_index("seed")["closed_loop_cost"].sub(
             nominal.set_index("seed")["closed_loop_cost"]
@@ -46,6 +70,7 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
             "variant": variant,
             "world": world,
             "episodes": len(group),
+            "failed": len(every) - len(group),
             "collisions": collisions,
             "collision_ub95_pct": 100 * rate_upper_95(collisions, len(group)),
             "overrides_per_100": 100 * _sum(group, "safety_overrides") / cycles,
@@ -76,15 +101,16 @@ def _sum(group: pd.DataFrame, column: str) -> float:
 def markdown(table: pd.DataFrame) -> str:
     """The table as Markdown."""
     head = (
-        "| variant | world | n | collisions (95 % ub) | overrides / fallbacks per 100 cycles "
-        "| min gap [m] | inference wrong / delay [s] | cost | vs nominal |"
+        "| variant | world | n (failed) | collisions (95 % ub) "
+        "| overrides / fallbacks per 100 cycles | min gap [m] "
+        "| inference wrong / delay [s] | cost | vs nominal |"
     )
     lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for _, r in table.iterrows():
         delay = "-" if math.isnan(r["inference_delay_s"]) else f"{r['inference_delay_s']:.2f}"
         wrong = int(r["inference_wrong"])
         lines.append(
-            f"| {r['variant']} | {r['world']} | {r['episodes']} "
+            f"| {r['variant']} | {r['world']} | {r['episodes']} ({r['failed']}) "
             f"| {r['collisions']} (≤ {r['collision_ub95_pct']:.1f} %) "
             f"| {r['overrides_per_100']:.1f} / {r['fallbacks_per_100']:.1f} "
             f"| {r['min_gap_m']:.2f} | {wrong} / {delay} "

@@ -333,7 +333,7 @@ class _Loop:
         self.kind = scenario.conflict_kind
         self.light = self.kind.light_agent(world, u_decisions[0])
         self.geometries = [_pair_geometry(scenario, human) for human in scenario.humans]
-        self.reveal_after_s = self.kind.reveal_after_s(settings.decision)
+        self.reveal_after_s = self.kind.reveal_after_s(world.settings.decision)  # the world tells
         self.records: list[dict[str, Any]] = []
         self.plans: list[tuple[float, Plan]] = []
         self.solve_ms: list[float] = []

@@ -792,10 +792,21 @@ def _build(
 
 
 def _check_belief(path: Path, settings: ScenarioFile) -> None:
-    """World-only HV settings appear only in ``[world]``."""
+    """World-only HV settings appear only in ``[world]``; the inference's threshold can
+    be reached (``threshold <= 1 - (n - 1) floor`` with ``n`` policies)."""
     single = len(settings.humans) == 1
+    inference = settings.planner.inference
+    kind = conflict_kind(settings.decision.kind)
     for index, human in enumerate(settings.humans):
         field = "human" if single else f"humans[{index}]"
+        n = len(kind.human_policies(human.decision or settings.decision))
+        if n > 1 and inference.threshold > 1.0 - (n - 1) * inference.floor + 1e-12:
+            raise ScenarioError(
+                path,
+                "planner.inference.threshold",
+                f"{inference.threshold:g} can never be reached with {n} policies and floor "
+                f"{inference.floor:g} (at most {1.0 - (n - 1) * inference.floor:g})",
+            )
         for key in WORLD_ONLY_KEYS:
             if getattr(human, key) != HumanSettings.model_fields[key].default:
                 raise ScenarioError(
@@ -810,7 +821,9 @@ def apply_world(data: dict[str, Any], world: Mapping[str, Any]) -> dict[str, Any
     """Settings ``data`` (of a validated scenario) with the ``[world]`` keys applied."""
     data = {**data, "world": {}, "initial": {}}
     data["humans"] = [dict(h) for h in data.get("humans", [])]
-    for key, value in world.items():
+    # "driver = sumo" first: it opens the sumo table the other keys may fill
+    ordered = sorted(world.items(), key=lambda item: item[1] != "sumo")
+    for key, value in ordered:
         parts = key.split(".")
         if parts[2:] == ["driver"] and value == "sumo":
             parts, value = [*parts[:2], "sumo"], {}
@@ -844,6 +857,25 @@ def _build_world(path: Path, belief: Scenario) -> Scenario:
         raise ScenarioError(path, field, err.reason) from None
     if scenario.kind != belief.kind:
         raise ScenarioError(path, "world.decision.kind", "the world has the belief's conflict kind")
+    for mine, theirs in zip(scenario.humans, belief.humans, strict=True):
+        field = f"world.{mine.field}"
+        settings = mine.settings
+        if settings.sumo_driven and (settings.reaction_delay_s or settings.accel_noise_mps2):
+            raise ScenarioError(
+                path,
+                f"{field}.sumo",
+                "SUMO's driver model drives this HV: reaction_delay_s and accel_noise_mps2 "
+                "apply to our policies only (use the sumo table's sigma, tau_s)",
+            )
+        known = {p.name for p in theirs.policies}
+        unknown = [p.name for p in mine.policies if p.name not in known]
+        if unknown:
+            raise ScenarioError(
+                path,
+                f"{field}.decision",
+                f"the world's policies {unknown} are not the planner's ({sorted(known)}): "
+                "give a different world policy the name of the belief's it stands for",
+            )
     return scenario
 
 

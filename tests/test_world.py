@@ -154,6 +154,12 @@ def test_front_invariant_by_hand() -> None:
     # braking now: 20^2 / 16 = 25 m minus what the 0.2 s at -8 saves: 25 m - still broken
     assert not stops_behind(0.0, 20.0, -8.0, 0.2, 8.0, 20.0, 0.0, 4.0, 5.0)
     assert stops_behind(0.0, 20.0, -8.0, 0.2, 8.0, 31.0, 0.0, 4.0, 5.0)  # rear 26 m
+    # at rest 0.5 m apart but closer on the way (the AV brakes harder than the HV):
+    # AV 14 m/s holds 0.2 s, stops at 2.8 + 14^2/16 = 15.05 m; HV 10 m/s from 8.05 m
+    # stops at 8.05 + 10^2/8 = 20.55 m, rear 15.55 m. Speeds meet at t = 1.4 s: AV at
+    # 2.8 + 14 * 1.2 - 4 * 1.2^2 = 13.84 m, HV rear at 8.05 + 14 - 2 * 1.4^2 - 5 = 13.13 m
+    assert not stops_behind(0.0, 14.0, 0.0, 0.2, 8.0, 8.05, 10.0, 4.0, 5.0)
+    assert stops_behind(0.0, 14.0, 0.0, 0.2, 8.0, 8.05 + 1.22, 10.0, 4.0, 5.0)  # +0.71 m +0.5
 
 
 def test_the_safety_layer_wraps_the_merge_only() -> None:
@@ -240,3 +246,22 @@ def test_a_wrapped_planner_s_settings_are_the_inner_planner_s() -> None:
     planner.deadline_ms = 12.5
     assert inner.deadline_ms == 12.5 and planner.deadline_ms == 12.5
     assert "deadline_ms" not in vars(planner)
+
+
+@pytest.mark.parametrize("observation", ["oracle", "inferred"])
+def test_wrapping_leaves_the_inner_planner_s_state_alone(observation: str) -> None:
+    """The wrappers' own state (posteriors, settings ...) stays on the wrappers."""
+    from sumo_branch.planners.base import innermost
+    from sumo_branch.planners.mpc import TreeMpcPlanner
+
+    scenario = load_scenario("merge", **{"planner.observation": observation})
+    reference = vars(TreeMpcPlanner(scenario, make_planner("branch", scenario).config))
+    planner = make_planner("branch", scenario)
+    inner = innermost(planner)
+    assert set(vars(inner)) == set(reference)  # nothing added to the MPC
+    wrapper = planner
+    while wrapper is not inner:
+        assert set(vars(wrapper)) <= type(wrapper).OWN
+        wrapper = wrapper.inner
+    with pytest.raises(AttributeError, match="neither its own"):
+        planner.no_such_setting = 1

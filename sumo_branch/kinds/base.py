@@ -256,10 +256,15 @@ class ConflictKind(ABC):
 
     # -- the world's decision -------------------------------------------------------------
     def prescient_branch(
-        self, observation: Observation, name: str | None, accel_mps2: float, v_max_mps: float
+        self,
+        observation: Observation,
+        name: str | None,
+        accel_mps2: float,
+        v_max_mps: float,
+        margin_s: float = 0.0,
     ) -> str | None:
         """The branch Prescient MPC plans for, knowing the world's whole future decision
-        (default: the realised one, ``name``)."""
+        (default: the realised one, ``name``); ``margin_s`` [s] of timing margin."""
         return name
 
     def predetermined_branch(self, decision: Any, u_decision: float) -> str | None:

@@ -146,17 +146,23 @@ class LightKind(ConflictKind):
         return name
 
     def prescient_branch(
-        self, observation: Observation, name: str | None, accel_mps2: float, v_max_mps: float
+        self,
+        observation: Observation,
+        name: str | None,
+        accel_mps2: float,
+        v_max_mps: float,
+        margin_s: float = 0.0,
     ) -> str | None:
         """Green once the AV cannot reach the line before the red light turns green
-        (``observation.oracle_green_at_s``): even at full acceleration it arrives on green,
-        so the red light no longer constrains it."""
+        (``observation.oracle_green_at_s``) plus ``margin_s`` [s] (the simulator checks
+        the colour at the start of each step): even at full acceleration it arrives on
+        green, so the red light no longer constrains it."""
         green_at = observation.oracle_green_at_s
         if name != "red" or green_at is None:
             return name
         ego = observation.ego
         arrival = earliest_arrival_s(-ego.xi_m, ego.v_mps, accel_mps2, v_max_mps)
-        return "green" if observation.t_s + arrival >= green_at else name
+        return "green" if observation.t_s + arrival >= green_at + margin_s else name
 
     def predetermined_branch(self, decision: Any, u_decision: float) -> str:
         """The colour the draw fixes."""

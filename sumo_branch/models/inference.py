@@ -85,11 +85,15 @@ def floored(probability: np.ndarray, floor: float) -> np.ndarray:
     p = np.asarray(probability, dtype=float)
     p = p / p.sum()
     low = p < floor
-    if not low.any() or low.all():
-        return p
-    rest = 1.0 - floor * low.sum()
-    out = np.where(low, floor, p * rest / p[~low].sum())
-    return out
+    while low.any() and not low.all():
+        # raise the low ones to the floor, scale the others into what is left; one
+        # scaled below the floor joins the low ones (at most len(p) rounds)
+        out = np.where(low, floor, p * (1.0 - floor * low.sum()) / p[~low].sum())
+        newly = (out < floor - 1e-15) & ~low
+        if not newly.any():
+            return out
+        low |= newly
+    return p
 
 
 @dataclass

@@ -246,8 +246,12 @@ class PlannerWrapper:
     def __setattr__(self, name: str, value: Any) -> None:
         if name in type(self).OWN:
             object.__setattr__(self, name, value)
-        else:
+        elif hasattr(self.inner, name):
             setattr(self.inner, name, value)
+        else:  # a wrapper's own state missing from OWN would land on the inner planner
+            raise AttributeError(
+                f"{type(self).__name__}.{name}: neither its own (OWN) nor the inner planner's"
+            )
 
 
 def innermost(planner: Planner) -> Planner:

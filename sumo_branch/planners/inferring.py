@@ -52,10 +52,20 @@ class InferringPlanner(PlannerWrapper):
         only: infer these HVs (indices) and pass the others' labels on (``None``: all).
     """
 
+    OWN = PlannerWrapper.OWN | {
+        "only",
+        "scenario",
+        "settings",
+        "kind",
+        "dt_sim_s",
+        "_posteriors",
+        "_pre_branch",
+        "_previous",
+    }
+
     def __init__(self, inner: Planner, scenario: Scenario, only: set[int] | None = None) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.only = only
-        self.name = inner.name
         self.scenario = scenario
         self.settings = scenario.settings.planner.inference
         self.kind = scenario.conflict_kind

@@ -8,17 +8,18 @@ the HVs share after a merge (conflict kinds with ``shares_lane_after``), with th
 observed states and the belief's limits only:
 
 - **Front invariant** (an HV ahead of the AV on the shared lane, or on it while the AV
-  still approaches): after this period's input the AV can still stop at least
-  ``MIN_GAP_M`` behind where the HV would stop braking at the hardest the belief allows
-  (its ``brake_limit_mps2``), braking itself at ``brake_max_mps2``. A plan that breaks it
+  still approaches): after this period's input the AV can still brake at
+  ``brake_max_mps2`` and stay at least ``MIN_GAP_M`` behind the HV all the way to both
+  standstills, the HV braking at the hardest the belief allows (its
+  ``brake_limit_mps2``) from now. A plan that breaks it
   is overridden by braking at ``brake_max_mps2``.
-- **Rear rule** (an HV behind the AV on the shared lane): braking is the wrong way out
-  when a follower is closer than the planner's model allows — it is what makes a
-  tailgater hit the AV. When the planner has no plan (its fallback), the AV instead
-  drives on: it tracks ``v_ref`` with its comfort limits, still bounded by the front
-  invariant; a planner's own plan is never changed by this rule. A tailgater the AV
-  cannot escape this way (one that would hit it at any speed the AV may drive) is not
-  escaped: the episode's records show it.
+- **Rear rule** (an HV behind the AV on the shared lane, both past the merge point):
+  braking is the wrong way out when a follower is closer than the planner's model
+  allows — it is what makes a tailgater hit the AV. When the planner has no plan (its
+  fallback), the AV instead drives on: it tracks ``v_ref`` with its comfort limits,
+  still bounded by the front invariant; a planner's own plan is never changed by this
+  rule. A tailgater the AV cannot escape this way (one that would hit it at any speed
+  the AV may drive) is not escaped: the episode's records show it.
 
 Every override is counted (the plan's ``info["safety"]``, the episode's
 ``safety_overrides``). Kinds without a shared lane (the crossing, the light) pass through
@@ -27,6 +28,7 @@ unchanged; their safety rests on the planners' own constraints.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
@@ -54,8 +56,12 @@ def stops_behind(
     min_gap_m: float = MIN_GAP_M,
 ) -> bool:
     """The front invariant: the AV, holding ``u_a`` for ``period_s`` then braking at
-    ``brake_a``, stops ``min_gap_m`` behind the HV's rear, the HV braking at
-    ``brake_h`` from now.
+    ``brake_a``, stays ``min_gap_m`` behind the HV's rear all the way to both standstills,
+    the HV braking at ``brake_h`` from now.
+
+    The gap is smallest where the speeds meet or at a standstill; both motions are
+    piecewise quadratic, so the gap is checked at every such instant (the ends of the
+    phases and the moments the speeds are equal within one).
 
     Args:
         xi_a_m: AV front position in the shared coordinate [m].
@@ -67,17 +73,56 @@ def stops_behind(
         v_h_mps: HV speed [m/s].
         brake_h_mps2: the HV's hardest braking the belief allows (positive) [m/s^2].
         length_h_m: HV length [m].
-        min_gap_m: gap kept at the standstill [m].
+        min_gap_m: bumper gap to keep [m].
     """
-    if u_a_mps2 < 0.0 and v_a_mps + u_a_mps2 * period_s < 0.0:
-        t_move = v_a_mps / -u_a_mps2  # it stops within the period
-    else:
-        t_move = period_s
-    v1 = max(0.0, v_a_mps + u_a_mps2 * t_move)
-    x1 = xi_a_m + 0.5 * (v_a_mps + v1) * t_move
-    stop_a = x1 + v1 * v1 / (2.0 * brake_a_mps2)
-    stop_h = xi_h_m + v_h_mps * v_h_mps / (2.0 * brake_h_mps2)
-    return stop_a + min_gap_m <= stop_h - length_h_m
+    av = _phases(xi_a_m, v_a_mps, [(u_a_mps2, period_s), (-brake_a_mps2, math.inf)])
+    hv = _phases(xi_h_m, v_h_mps, [(-brake_h_mps2, math.inf)])
+    instants = {0.0, *(t for t, _, _, _ in av), *(t for t, _, _, _ in hv)}
+    # where the speeds are equal inside a pair of phases
+    for t0, _, v0, a0 in av:
+        for s0, _, w0, b0 in hv:
+            if a0 != b0:
+                # v0 + a0 (t - t0) = w0 + b0 (t - s0)
+                t = (w0 - b0 * s0 - v0 + a0 * t0) / (a0 - b0)
+                if t > 0.0 and math.isfinite(t):
+                    instants.add(t)
+    return all(
+        _position(hv, t) - length_h_m - _position(av, t) >= min_gap_m - 1e-9 for t in instants
+    )
+
+
+def _phases(
+    x_m: float, v_mps: float, pieces: list[tuple[float, float]]
+) -> list[tuple[float, float, float, float]]:
+    """Constant-acceleration phases ``(t_start, x, v, a)`` until the standstill (a last
+    phase with ``a = 0``), each given as ``(acceleration, duration)``."""
+    phases: list[tuple[float, float, float, float]] = []
+    t = 0.0
+    for accel, duration in pieces:
+        if v_mps <= 0.0 and accel <= 0.0:
+            break
+        if accel < 0.0 and v_mps + accel * duration < 0.0:
+            duration = v_mps / -accel  # stops within it
+        phases.append((t, x_m, v_mps, accel))
+        if not math.isfinite(duration):
+            break
+        x_m += v_mps * duration + 0.5 * accel * duration * duration
+        v_mps = max(0.0, v_mps + accel * duration)
+        t += duration
+    phases.append((t, x_m, max(0.0, v_mps), 0.0))  # at rest (or cruising on: never here)
+    return phases
+
+
+def _position(phases: list[tuple[float, float, float, float]], t: float) -> float:
+    """Position [m] at time ``t`` [s] of piecewise constant-acceleration motion."""
+    start, x, v, a = phases[0]
+    for phase in phases:
+        if phase[0] <= t:
+            start, x, v, a = phase
+    tau = t - start
+    if a < 0.0:
+        tau = min(tau, v / -a)  # no reversing
+    return x + v * tau + 0.5 * a * tau * tau
 
 
 class SafetyLayer(PlannerWrapper):
@@ -158,7 +203,7 @@ class SafetyLayer(PlannerWrapper):
                 leaders.append(
                     (xi_a, xi_h, seen.state.v_mps, human.settings.length_m, driver.brake_limit_mps2)
                 )
-            elif xi_a >= 0.0 and xi_a > xi_h:
+            elif xi_a >= 0.0 and xi_h >= 0.0 and xi_a > xi_h:
                 followers.append(i)
         return leaders, followers  # type: ignore[return-value]
 

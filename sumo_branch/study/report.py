@@ -60,9 +60,19 @@ def rate_upper_95(events: int, trials: int) -> float:
     if events >= trials:
         return 1.0
 
-    def tail(p: float) -> float:  # P(X <= events), X ~ Binomial(trials, p)
+    def tail(p: float) -> float:  # P(X <= events), X ~ Binomial(trials, p), in log space
+        if p <= 0.0:
+            return 1.0
+        log_p, log_q = math.log(p), math.log1p(-p) if p < 1.0 else -math.inf
         return sum(
-            math.comb(trials, i) * p**i * (1.0 - p) ** (trials - i) for i in range(events + 1)
+            math.exp(
+                math.lgamma(trials + 1)
+                - math.lgamma(i + 1)
+                - math.lgamma(trials - i + 1)
+                + i * log_p
+                + (trials - i) * log_q
+            )
+            for i in range(events + 1)
         )
 
     low, high = events / trials, 1.0

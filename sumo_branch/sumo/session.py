@@ -102,6 +102,10 @@ def sumo_command(run: SumoRun) -> list[str]:
         "true",
         "--collision.action",
         "warn",
+        # a collision is an overlap, not a gap below a driver's minGap (SUMO-driven HVs
+        # keep minGap 2.5 m; ours 0)
+        "--collision.mingap-factor",
+        "0",
         "--time-to-teleport",
         "-1",
     ]

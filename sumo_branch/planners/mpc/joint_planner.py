@@ -347,6 +347,8 @@ class JointTreeMpcPlanner:
         if seen.branched:
             t_branch = observation.t_s if seen.t_branch_s is None else seen.t_branch_s
             k_known = steps_left(t_branch + self.scenario.dt_obs_s - observation.t_s, self.dt_s)
+            if seen.posterior is not None:  # inferred, still unsure: dt_obs from now at best
+                k_known = max(k_known, n_obs)
         else:
             k_known = k_branch + n_obs
         return HumanModes(human.vehicle_id, names, prior, k_branch, max(1, k_known))

@@ -804,6 +804,9 @@ class TreeMpcPlanner:
                 )
                 dt_obs = self.scenario.dt_obs_s
                 n_left = steps_left(t_branch + dt_obs - observation.t_s, self.dt_s)
+                if observation.branch_posterior is not None:
+                    # inferred, still unsure: expect to know dt_obs from now at the soonest
+                    n_left = max(n_left, self._n_obs())
                 tree = ScenarioTree.observing(
                     names,
                     n,
@@ -824,7 +827,7 @@ class TreeMpcPlanner:
             name = observation.oracle_branch
         if self.config.prescient:  # it knows the world's whole future decision
             name = self.kind.prescient_branch(
-                observation, name, self.spec.accel_max_mps2, self.spec.v_max_mps
+                observation, name, self.spec.accel_max_mps2, self.spec.v_max_mps, self.dt_s
             )
         name = self.kind.realised_branch(observation, name)
         if name is None:
