@@ -120,7 +120,7 @@ def markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def figure(table: pd.DataFrame, path: Path) -> list[Path]:
+def figure(table: pd.DataFrame, path: Path, scenario: str) -> list[Path]:
     """The cost difference from the nominal world per world and variant."""
     import matplotlib
 
@@ -146,7 +146,7 @@ def figure(table: pd.DataFrame, path: Path) -> list[Path]:
     collisions = int(table["collisions"].sum())
     ax.set_ylabel("closed-loop cost − nominal world (paired)")
     ax.set_title(
-        f"World vs belief on the merge: {collisions} collisions in "
+        f"World vs belief, {scenario}: {collisions} collisions in "
         f"{int(table['episodes'].sum())} episodes (≥ {n} per cell)"
     )
     ax.legend()
@@ -169,7 +169,8 @@ def main() -> None:
     results = load_study(args.directory)
     table = robustness_table(results.episodes)
     print(markdown(table))
-    for path in figure(table, args.out / f"{results.name}_robustness"):
+    scenario = ", ".join(dict.fromkeys(results.episodes["scenario"].astype(str)))
+    for path in figure(table, args.out / f"{results.name}_robustness", scenario):
         print(f"wrote {path}")
 
 

@@ -265,3 +265,41 @@ def test_wrapping_leaves_the_inner_planner_s_state_alone(observation: str) -> No
         wrapper = wrapper.inner
     with pytest.raises(AttributeError, match="neither its own"):
         planner.no_such_setting = 1
+
+
+def test_robustness_table_pairs_each_world_with_the_nominal() -> None:
+    """analysis/robustness.py: per variant and world, the cost minus the nominal world's
+    on the same seeds, collisions with their bound, failed episodes kept in view."""
+    import importlib.util
+
+    import pandas as pd
+
+    from sumo_branch.scenario import REPO_ROOT
+
+    spec = importlib.util.spec_from_file_location(
+        "robustness", REPO_ROOT / "analysis" / "robustness.py"
+    )
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    rows = []
+    for seed, base in enumerate((10.0, 20.0, 30.0)):
+        for world, extra, collision in (
+            ("nominal", 0.0, False),
+            ("tailgater", 5.0 + seed, seed == 2),
+        ):
+            rows.append(
+                {"variant": "branch", "world": world, "seed": seed, "status": "ok",
+                 "closed_loop_cost": base + extra, "collision": collision,
+                 "planning_cycles": 100, "safety_overrides": 2, "fallbacks": 4,
+                 "min_gap_m": 3.0 - seed}
+            )  # fmt: skip
+    rows.append({"variant": "branch", "world": "noise", "seed": 0, "status": "failed"})
+    table = module.robustness_table(pd.DataFrame(rows)).set_index("world")
+    tail = table.loc["tailgater"]
+    assert tail["vs_nominal"] == pytest.approx(6.0)  # mean of 5, 6, 7
+    assert tail["collisions"] == 1 and tail["collision_ub95_pct"] == pytest.approx(
+        100 * 0.8646, abs=0.01
+    )  # one in three: the 95 % bound by hand, 1 - 0.05 = (1 - p)^3 + 3 p (1 - p)^2
+    assert tail["overrides_per_100"] == pytest.approx(2.0) and tail["min_gap_m"] == 1.0
+    assert table.loc["nominal", "vs_nominal"] == 0.0
+    assert table.loc["noise", "failed"] == 1 and table.loc["noise", "episodes"] == 0
