@@ -6,11 +6,11 @@ Usage (after ``sumo-branch study robustness --out runs/robustness``)::
 
 Prints a Markdown table, one row per planner variant and world (the study's ``world``
 grid key): finished episodes (and failed ones: a cell with failures is incomplete),
-collisions with their one-sided 95 % upper bound, safety-layer
-overrides and fallbacks per 100 planning cycles, the smallest gap, mode inference's
-wrong decisions and mean time to decide, the mean closed-loop cost and its paired
-difference from the nominal world (same variant, same seeds) with a 95 % CI. Writes
-``<study>_robustness.png`` and ``.pdf``: that difference per world, one marker per
+collisions with their one-sided 95 % upper bound, safety-layer overrides and fallbacks
+per 100 planning cycles, the smallest gap, mode inference's wrong decisions, its median
+time to decide and the share decided within ``dt_obs``, the mean closed-loop cost and
+its paired difference from the nominal world (same variant, same seeds) with a 95 % CI.
+Writes ``<study>_robustness.png`` and ``.pdf``: that difference per world, one marker per
 variant, collisions written above.
 """
 
@@ -28,6 +28,8 @@ from sumo_branch.study.report import mean_ci, rate_upper_95
 
 WORLD_KEY = "world"
 NOMINAL = "nominal"
+#: The shipped scenarios' observation window: when the oracle label comes [s].
+DT_OBS_S = 0.6
 
 
 def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -77,10 +79,9 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
             "fallbacks_per_100": 100 * _sum(group, "fallbacks") / cycles,
             "min_gap_m": float(pd.to_numeric(group["min_gap_m"]).min()),
             "inference_wrong": _sum(group, "inference_wrong"),
-            "inference_delay_s": float(
-                pd.to_numeric(group.get("inference_delay_s"), errors="coerce").mean()
-            )
-            if "inference_delay_s" in group
+            "inference_delay_s": _delays(group).median(),
+            "within_dt_obs_pct": 100 * (_delays(group) <= DT_OBS_S + 1e-9).mean()
+            if _delays(group).size
             else math.nan,
             "cost": cost,
             "cost_ci95": cost_ci,
@@ -90,6 +91,13 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
         }
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _delays(group: pd.DataFrame) -> pd.Series:
+    """Each episode's time from branching to the inference's first sure policy [s]."""
+    if "inference_delay_s" not in group:
+        return pd.Series([], dtype=float)
+    return pd.to_numeric(group["inference_delay_s"], errors="coerce").dropna()
 
 
 def _sum(group: pd.DataFrame, column: str) -> float:
@@ -103,11 +111,15 @@ def markdown(table: pd.DataFrame) -> str:
     head = (
         "| variant | world | n (failed) | collisions (95 % ub) "
         "| overrides / fallbacks per 100 cycles | min gap [m] "
-        "| inference wrong / delay [s] | cost | vs nominal |"
+        "| inference wrong / median delay [s] / ≤ dt_obs | cost | vs nominal |"
     )
     lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for _, r in table.iterrows():
-        delay = "-" if math.isnan(r["inference_delay_s"]) else f"{r['inference_delay_s']:.2f}"
+        delay = (
+            "-"
+            if math.isnan(r["inference_delay_s"])
+            else f"{r['inference_delay_s']:.2f} / {r['within_dt_obs_pct']:.0f} %"
+        )
         wrong = int(r["inference_wrong"])
         lines.append(
             f"| {r['variant']} | {r['world']} | {r['episodes']} ({r['failed']}) "
