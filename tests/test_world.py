@@ -265,6 +265,12 @@ def test_wrapping_leaves_the_inner_planner_s_state_alone(observation: str) -> No
         wrapper = wrapper.inner
     with pytest.raises(AttributeError, match="neither its own"):
         planner.no_such_setting = 1
+    # a patch of the MPC through the wrapper, and its undo (what monkeypatch does)
+    patch = pytest.MonkeyPatch()
+    patch.setattr(planner, "_cycle", lambda *args: None)
+    assert inner._cycle(None) is None
+    patch.undo()
+    assert inner._cycle.__func__ is TreeMpcPlanner._cycle  # the method again
 
 
 def test_robustness_table_pairs_each_world_with_the_nominal() -> None:

@@ -253,6 +253,12 @@ class PlannerWrapper:
                 f"{type(self).__name__}.{name}: neither its own (OWN) nor the inner planner's"
             )
 
+    def __delattr__(self, name: str) -> None:
+        if name in type(self).OWN:
+            object.__delattr__(self, name)
+        else:  # undoing a patch of the inner planner (pytest's monkeypatch does this)
+            delattr(self.inner, name)
+
 
 def innermost(planner: Planner) -> Planner:
     """The planner inside every :class:`PlannerWrapper` around it."""
