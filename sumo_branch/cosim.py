@@ -28,7 +28,7 @@ from .models.vehicle import no_reverse
 from .plan_record import plans_header, write_plans
 from .planners.base import HumanObservation, Observation, Plan, Planner, VehicleState
 from .planners.registry import make_planner
-from .scenario import HumanVehicle, Scenario
+from .scenario import HumanVehicle, Scenario, index_ahead
 from .sumo.geometry import route_path
 from .sumo.routes import EGO_ID, ControlledVehicle, write_route_file
 from .sumo.session import SumoRun, SumoSession
@@ -453,18 +453,8 @@ class _Loop:
         return None if j is None else states[j]
 
     def _index_ahead(self, i: int, states: Sequence[tuple[float, float] | None]) -> int | None:
-        """The HV directly ahead of HV ``i`` on its lane: the nearest one further along."""
-        own = states[i]
-        if own is None:
-            return None
-        best: int | None = None
-        for j, other in enumerate(self.humans):
-            state = states[j]
-            if j == i or state is None or other.lane_key != self.humans[i].lane_key:
-                continue
-            if state[0] > own[0] and (best is None or state[0] < states[best][0]):  # type: ignore[index]
-                best = j
-        return best
+        """The HV directly ahead of HV ``i`` on its lane (:func:`~.scenario.index_ahead`)."""
+        return index_ahead(self.humans, i, [None if st is None else st[0] for st in states])
 
     def _observe(
         self,

@@ -547,6 +547,29 @@ class Scenario:
         return self.with_overrides(**self.random_initial(seed))
 
 
+def index_ahead(
+    humans: Sequence[HumanVehicle], i: int, positions: Sequence[float | None]
+) -> int | None:
+    """The HV directly ahead of HV ``i`` on its lane: the nearest one further along.
+
+    Args:
+        humans: the scenario's HVs.
+        i: the HV asked about.
+        positions: each HV's position ``xi`` [m] (``None``: gone), in ``humans``' order.
+    """
+    own = positions[i]
+    if own is None:
+        return None
+    best: int | None = None
+    for j, other in enumerate(humans):
+        xi = positions[j]
+        if j == i or xi is None or other.lane_key != humans[i].lane_key or xi <= own:
+            continue
+        if best is None or xi < positions[best]:  # type: ignore[operator]
+            best = j
+    return best
+
+
 def draw_uniform(
     ranges: Mapping[str, tuple[float, float]], rng: np.random.Generator
 ) -> dict[str, float]:

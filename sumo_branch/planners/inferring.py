@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..models.inference import ModePosterior, predicted_accelerations
+from ..scenario import index_ahead
 from .base import (
     HumanObservation,
     Observation,
@@ -189,15 +190,10 @@ class InferringPlanner(PlannerWrapper):
 
     def _hv_ahead(self, i: int, observation: Observation) -> tuple[float, float] | None:
         """The nearest HV ahead of HV ``i`` on its lane in ``observation`` (``None``: none)."""
-        own = observation.humans[i].state
-        if own is None:
+        states = [seen.state for seen in observation.humans]
+        j = index_ahead(self.scenario.humans, i, [None if st is None else st.xi_m for st in states])
+        if j is None:
             return None
-        lane = self.scenario.humans[i].lane_key
-        best: tuple[float, float] | None = None
-        for j, other in enumerate(self.scenario.humans):
-            state = observation.humans[j].state
-            if j == i or state is None or other.lane_key != lane or state.xi_m <= own.xi_m:
-                continue
-            if best is None or state.xi_m < best[0]:
-                best = (state.xi_m, state.v_mps)
-        return best
+        ahead = states[j]
+        assert ahead is not None
+        return ahead.xi_m, ahead.v_mps
