@@ -185,6 +185,35 @@ def test_the_tailgater_no_longer_hits_the_av(seed: int) -> None:
     assert summary["min_gap_m"] > 0.0
 
 
+#: The robustness study's two tailgater collisions before the committed-AV rule
+#: (seeds 167 with labels, 107 inferred; initial states as the study drew them): the
+#: planner found no plan 1 s before the merge point, the AV 4 m ahead of the HV and
+#: unable to stop before it, and its fallback braked in front of the tailgater.
+STUDY_TAILGATER_CASES = {
+    "s167_labels": (167, "oracle", 208.592939, 11.690169, 210.963259, 12.733629,
+                    261.619099, 12.476603),
+    "s107_inferred": (107, "inferred", 216.480884, 11.429187, 224.899, 10.473243,
+                      251.847185, 10.634169),
+}  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(STUDY_TAILGATER_CASES))
+def test_a_committed_av_drives_on_ahead_of_the_tailgater(case: str) -> None:
+    """Committed to the merge ahead of the HV, the AV's fallback drives on instead of
+    braking in front of it: no collision, and without the layer the case is real."""
+    seed, observation, *state = STUDY_TAILGATER_CASES[case]
+    keys = ("ego.depart_pos_m", "ego.depart_speed_mps", "human.depart_pos_m",
+            "human.depart_speed_mps", "human.s_br_m", "human.v_ref_before_mps")  # fmt: skip
+    over = {**dict(zip(keys, state, strict=True)), "planner.observation": observation}
+    without = load_scenario("merge_tailgater", **over, **{"planner.safety_layer": False})
+    assert run_episode(without, seed=seed).summary["collision"]
+    summary = run_episode(load_scenario("merge_tailgater", **over), seed=seed).summary
+    assert not summary["collision"] and not summary["sumo_collisions"]
+    assert summary["min_gap_m"] > 1.0
+    assert summary["safety_overrides"] > 0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "world",

@@ -13,13 +13,17 @@ observed states and the belief's limits only:
   standstills, the HV braking at the hardest the belief allows (its
   ``brake_limit_mps2``) from now. A plan that breaks it
   is overridden by braking at ``brake_max_mps2``.
-- **Rear rule** (an HV behind the AV on the shared lane, both past the merge point):
-  braking is the wrong way out when a follower is closer than the planner's model
-  allows — it is what makes a tailgater hit the AV. When the planner has no plan (its
-  fallback), the AV instead drives on: it tracks ``v_ref`` with its comfort limits,
-  still bounded by the front invariant; a planner's own plan is never changed by this
-  rule. A tailgater the AV cannot escape this way (one that would hit it at any speed
-  the AV may drive) is not escaped: the episode's records show it.
+- **Rear rule** (an HV behind the AV on the shared lane, both past the merge point; or
+  behind the AV while the AV is *committed*: it cannot stop before the merge point at
+  ``brake_max_mps2`` and the HV could not stop behind it if it braked): braking is the
+  wrong way out when a follower is closer than the planner's model allows — it is what
+  makes a tailgater hit the AV. When the planner has no plan (its fallback), the AV
+  instead drives on: at ``accel_max_mps2`` while a follower is within the planner's
+  ``d_safe_m`` bumper gap (or beside it), else tracking the faster of ``v_ref`` and the
+  followers' speeds within its comfort limits; always bounded by the front invariant.
+  A planner's own plan is never changed by this rule. A tailgater the AV cannot escape
+  this way (one that would hit it at any speed the AV may drive) is not escaped: the
+  episode's records show it.
 
 Every override is counted (the plan's ``info["safety"]``, the episode's
 ``safety_overrides``). Kinds without a shared lane (the crossing, the light) pass through
@@ -141,6 +145,8 @@ class SafetyLayer(PlannerWrapper):
         "comfort_brake",
         "accel_max",
         "v_ref",
+        "length",
+        "d_safe",
         "overrides",
     }
 
@@ -154,6 +160,8 @@ class SafetyLayer(PlannerWrapper):
         self.comfort_brake = ego.comfort_brake_mps2
         self.accel_max = ego.accel_max_mps2
         self.v_ref = ego.v_ref_mps
+        self.length = ego.length_m
+        self.d_safe = scenario.settings.planner.d_safe_m
         self.overrides = 0
 
     def plan(self, observation: Observation) -> Plan:
@@ -166,7 +174,7 @@ class SafetyLayer(PlannerWrapper):
         rule = None
         u = u0
         if plan.fallback and followers:
-            u = self._drive_on(observation)
+            u = self._drive_on(observation, followers)
             rule = "rear: drive on instead of braking with a follower behind"
         if not self._front_holds(observation, leaders, u):
             if rule is not None and self._front_holds(observation, leaders, u0):
@@ -179,33 +187,58 @@ class SafetyLayer(PlannerWrapper):
         info = {**plan.info, "safety": {"rule": rule, "u_planned_mps2": u0, "u_mps2": u}}
         return replace(plan, u0_mps2=u, info=info)
 
-    def _drive_on(self, observation: Observation) -> float:
-        """Track ``v_ref`` within the comfort limits (velocity tracking, gain 1/s)."""
+    def _drive_on(
+        self, observation: Observation, followers: list[tuple[float, float, float]]
+    ) -> float:
+        """Away from the followers ``(xi_a, xi_h, v_h)``: full acceleration while one is
+        within ``d_safe`` of the AV's rear, else track the faster of ``v_ref`` and their
+        speeds within the comfort limits (velocity tracking, gain 1/s)."""
         v = observation.ego.v_mps
-        return max(-self.comfort_brake, min(self.accel_max, self.v_ref - v))
+        if any(xi_a - self.length - xi_h < self.d_safe for xi_a, xi_h, _ in followers):
+            return self.accel_max
+        v_target = max(self.v_ref, *(v_h for _, _, v_h in followers))
+        return max(-self.comfort_brake, min(self.accel_max, v_target - v))
 
     def _neighbours(
         self, observation: Observation
-    ) -> tuple[list[tuple[float, float, float, float]], list[int]]:
+    ) -> tuple[list[tuple[float, float, float, float, float]], list[tuple[float, float, float]]]:
         """HVs on the shared lane ahead of the AV ``(xi_a, xi_h, v_h, length, brake)``
-        in each pair's frame, and the indices of those behind it."""
-        leaders: list[tuple[float, float, float, float]] = []
-        followers: list[int] = []
-        for i, (human, seen) in enumerate(
+        and the followers braking would endanger ``(xi_a, xi_h, v_h)``, in each pair's
+        frame (the merge point at 0)."""
+        leaders: list[tuple[float, float, float, float, float]] = []
+        followers: list[tuple[float, float, float]] = []
+        v_a = observation.ego.v_mps
+        for human, seen in zip(
             # an observation without HVs (none left, none seen) has no neighbours
-            zip(self.scenario.humans, observed_humans(observation), strict=False)
+            self.scenario.humans,
+            observed_humans(observation),
+            strict=False,
         ):
             if seen.state is None:
                 continue
-            xi_h, xi_a = seen.state.xi_m, seen.ego_xi_m
+            xi_h, v_h, xi_a = seen.state.xi_m, seen.state.v_mps, seen.ego_xi_m
+            brake_h = human.settings.driver.brake_limit_mps2
             if xi_h >= 0.0 and xi_h > xi_a:
-                driver = human.settings.driver
-                leaders.append(
-                    (xi_a, xi_h, seen.state.v_mps, human.settings.length_m, driver.brake_limit_mps2)
-                )
-            elif xi_a >= 0.0 and xi_h >= 0.0 and xi_a > xi_h:
-                followers.append(i)
-        return leaders, followers  # type: ignore[return-value]
+                leaders.append((xi_a, xi_h, v_h, human.settings.length_m, brake_h))
+            elif xi_a > xi_h and xi_h >= 0.0 and xi_a >= 0.0:
+                followers.append((xi_a, xi_h, v_h))
+            elif xi_a > xi_h and xi_a + v_a * v_a / (2.0 * self.brake_max) >= 0.0:
+                # committed (the AV cannot stop before the merge point: it will be on
+                # the shared lane), the HV behind: does it stop behind the AV braking
+                # at its comfort limit (the fallback's), reacting one period late?
+                if not stops_behind(
+                    xi_h,
+                    v_h,
+                    0.0,
+                    self.period_s,
+                    brake_h,
+                    xi_a,
+                    v_a,
+                    self.comfort_brake,
+                    self.length,
+                ):
+                    followers.append((xi_a, xi_h, v_h))
+        return leaders, followers
 
     def _front_holds(self, observation: Observation, leaders: list[Any], u: float) -> bool:
         v_a = observation.ego.v_mps
