@@ -207,8 +207,10 @@ def test_a_committed_av_drives_on_ahead_of_the_tailgater(case: str) -> None:
             "human.depart_speed_mps", "human.s_br_m", "human.v_ref_before_mps")  # fmt: skip
     over = {**dict(zip(keys, state, strict=True)), "planner.observation": observation}
     without = load_scenario("merge_tailgater", **over, **{"planner.safety_layer": False})
-    assert run_episode(without, seed=seed).summary["collision"]
-    summary = run_episode(load_scenario("merge_tailgater", **over), seed=seed).summary
+    # both collisions came at 7.2-7.5 s; by 10 s the AV is 20 m past the merge point
+    assert run_episode(without, seed=seed, stop_at_s=10.0).summary["collision"]
+    with_layer = load_scenario("merge_tailgater", **over)
+    summary = run_episode(with_layer, seed=seed, stop_at_s=10.0).summary
     assert not summary["collision"] and not summary["sumo_collisions"]
     assert summary["min_gap_m"] > 1.0
     assert summary["safety_overrides"] > 0
