@@ -211,11 +211,15 @@ class InferenceSettings(_Settings):
         sigma_mps2: standard deviation of an observed acceleration around a policy's [m/s^2].
         floor: no mode's posterior drops below this (renormalised after), so none dies.
         threshold: a mode is known once its posterior reaches this.
+        switch_delay_max_s: the belief allows an HV to switch to its policy this long
+            after ``s_br`` at the latest, still driving ``pi_before`` until then (a delay
+            uniform in ``[0, switch_delay_max_s]``) [s]; 0: it switches at ``s_br``.
     """
 
     sigma_mps2: PositiveFloat = 0.5
     floor: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.01
     threshold: Annotated[float, Field(gt=0.5, le=1.0)] = 0.95
+    switch_delay_max_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
 
 
 class PlannerSettings(_Settings):

@@ -100,6 +100,43 @@ def test_the_floor_keeps_every_mode_alive() -> None:
     assert floored(np.array([0.98, 0.02, 0.0]), 0.01) == pytest.approx([0.9702, 0.0198, 0.01])
 
 
+def test_a_late_switch_by_hand() -> None:
+    """Two modes, a late switch of at most 0.4 s, two updates of 0.2 s. First: hazard
+    0.2 / 0.4 = 0.5 moves half of ``pending`` to the modes in the prior's proportions,
+    then Bayes: the observation is pi_before's (0) and mode a's (0), not b's (2)."""
+    posterior = ModePosterior.start(("a", "b"), (0.5, 0.5), 0.5, 0.0, 0.95, 0.4)
+    assert posterior.pending == 1.0 and posterior.known is None
+    posterior.update(0.0, np.array([0.0, 2.0]), 0.2, 0.0)
+    lb = math.exp(-0.5 * (2.0 / 0.5) ** 2)
+    # joint before Bayes: pending 0.5, a 0.25, b 0.25; after: x likelihoods (1, 1, lb)
+    total = 0.5 + 0.25 + 0.25 * lb
+    assert posterior.pending == pytest.approx(0.5 / total)
+    assert posterior.probability == pytest.approx([1 / (1 + lb), lb / (1 + lb)])
+    assert posterior.known is None  # a looks like pi_before: not taken for a yet
+    # the second update reaches 0.4 s: every HV has switched (hazard 1)
+    posterior.update(0.0, np.array([0.0, 2.0]), 0.2, 0.0)
+    assert posterior.pending == 0.0
+    assert posterior.known == "a"
+    # without a late switch the first update already decides a (0.9997 >= 0.95)
+    plain = ModePosterior.start(("a", "b"), (0.5, 0.5), 0.5, 0.0, 0.95)
+    plain.update(0.0, np.array([0.0, 2.0]))
+    assert plain.known == "a"
+
+
+def test_a_late_switch_is_not_taken_for_the_mode_that_looks_alike() -> None:
+    """pi_before predicts 0 and so does mode a, but the HV is b (-1) once switched
+    at 0.5 s: with a late switch allowed (0.6 s) a is never known."""
+    for delay_max, wrong in ((0.0, True), (0.6, False)):
+        posterior = ModePosterior.start(("a", "b"), (0.5, 0.5), 0.5, 0.01, 0.95, delay_max)
+        known = []
+        for k in range(10):  # 0.1 s steps; the HV drives pi_before (0) until 0.5 s
+            observed = 0.0 if k < 5 else -1.0
+            posterior.update(observed, np.array([0.0, -1.0]), 0.1, 0.0)
+            known.append(posterior.known)
+        assert ("a" in known) is wrong, (delay_max, known)
+        assert known[-1] == "b"
+
+
 def test_predictions_are_the_policies_of_the_simulator() -> None:
     params = DriverParams()
     fast = HumanPolicy("fast", PolicyKind.FOLLOW, v_ref_mps=15.0)

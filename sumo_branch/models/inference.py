@@ -11,12 +11,26 @@ updated recursively (Bayes), then floored: no mode's probability drops below ``f
 says so. A mode is *known* once its posterior reaches ``threshold``; the planner then
 plans for it alone (and again for every mode should its posterior fall back).
 
+**A late switch** (``switch_delay_max_s`` > 0): the belief may allow that the HV reacts
+late to its own decision, still driving ``pi_before`` for a delay uniform in
+``[0, switch_delay_max_s]`` after ``s_br``. The posterior then carries one more
+hypothesis, *not switched yet* (probability ``pending``, 1 at branching), whose
+prediction is ``pi_before``'s: before each observation the HVs that switch in the
+interval (hazard ``dt / (switch_delay_max_s - elapsed)``) move from it to the modes in
+the prior's proportions, then Bayes weighs every hypothesis, ``pi_before`` included. The
+modes' probabilities (what the planner branches on) are conditional on the switch; a
+mode is known once its *joint* probability ``(1 - pending) p_j`` reaches the threshold,
+so an HV whose motion is still ``pi_before``'s is not taken for the mode that looks
+alike. With ``switch_delay_max_s = 0`` (the default, the paper's HV) ``pending`` is 0
+and the update is the plain one.
+
 Pure NumPy: used by :mod:`sumo_branch.planners.inferring`, which feeds the AV's
 observations in.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -107,6 +121,10 @@ class ModePosterior:
         floor: lowest posterior of any mode.
         threshold: a mode is known once its posterior reaches it.
         updates: how many observations went in.
+        switch_delay_max_s: the longest late switch the belief allows [s] (0: none).
+        pending: probability that the HV still drives ``pi_before``.
+        elapsed_s: time since branching of the last update [s].
+        prior: the modes' prior (floored), where switching HVs go.
     """
 
     names: tuple[str, ...]
@@ -115,6 +133,10 @@ class ModePosterior:
     floor: float
     threshold: float
     updates: int = 0
+    switch_delay_max_s: float = 0.0
+    pending: float = 0.0
+    elapsed_s: float = 0.0
+    prior: np.ndarray | None = None
 
     @classmethod
     def start(
@@ -124,18 +146,45 @@ class ModePosterior:
         sigma_mps2: float,
         floor: float,
         threshold: float,
+        switch_delay_max_s: float = 0.0,
     ) -> ModePosterior:
-        """The posterior at branching: the prior (floored)."""
+        """The posterior at branching: the prior (floored); with a late switch allowed,
+        every HV still drives ``pi_before`` (``pending = 1``)."""
+        if not switch_delay_max_s >= 0.0 or not math.isfinite(switch_delay_max_s):
+            raise ValueError(
+                f"switch_delay_max_s must be finite and >= 0, got {switch_delay_max_s}"
+            )
+        start = floored(np.asarray(prior, dtype=float), floor)
         return cls(
             tuple(names),
-            floored(np.asarray(prior, dtype=float), floor),
+            start,
             sigma_mps2,
             floor,
             threshold,
+            switch_delay_max_s=switch_delay_max_s,
+            pending=1.0 if switch_delay_max_s > 0.0 else 0.0,
+            prior=start.copy(),
         )
 
-    def update(self, observed_mps2: float, predicted_mps2: np.ndarray) -> None:
-        """Bayes with one observed acceleration and each mode's prediction [m/s^2]."""
+    def update(
+        self,
+        observed_mps2: float,
+        predicted_mps2: np.ndarray,
+        dt_s: float = 0.0,
+        before_mps2: float | None = None,
+    ) -> None:
+        """Bayes with one observed acceleration and each mode's prediction [m/s^2].
+
+        Args:
+            observed_mps2: the acceleration seen over the last ``dt_s`` [m/s^2].
+            predicted_mps2: each mode's prediction on the states at its start [m/s^2].
+            dt_s: the time it covers [s] (moves the late switch on).
+            before_mps2: ``pi_before``'s prediction on the same states [m/s^2]; needed
+                while ``pending`` > 0.
+        """
+        if self.pending > 0.0:
+            self._update_pending(observed_mps2, predicted_mps2, dt_s, before_mps2)
+            return
         joint = self.probability * mode_likelihoods(observed_mps2, predicted_mps2, self.sigma_mps2)
         total = joint.sum()
         if not np.isfinite(total) or total <= 0.0:
@@ -143,8 +192,40 @@ class ModePosterior:
         self.probability = floored(joint / total, self.floor)
         self.updates += 1
 
+    def _update_pending(
+        self,
+        observed_mps2: float,
+        predicted_mps2: np.ndarray,
+        dt_s: float,
+        before_mps2: float | None,
+    ) -> None:
+        """The update while the HV may still drive ``pi_before`` (see the module)."""
+        if before_mps2 is None:
+            raise ValueError("a late switch is allowed: pi_before's prediction is needed")
+        assert self.prior is not None
+        remaining = self.switch_delay_max_s - self.elapsed_s
+        hazard = 1.0 if remaining <= dt_s else dt_s / remaining
+        self.elapsed_s += dt_s
+        switched = self.pending * hazard
+        modes = (1.0 - self.pending) * self.probability + switched * self.prior
+        pending = self.pending - switched
+        likelihood = mode_likelihoods(observed_mps2, predicted_mps2, self.sigma_mps2)
+        modes = modes * likelihood
+        pending *= float(
+            mode_likelihoods(observed_mps2, np.array([before_mps2]), self.sigma_mps2)[0]
+        )
+        total = modes.sum() + pending
+        if not np.isfinite(total) or total <= 0.0:
+            return  # every hypothesis is far off: the evidence says nothing
+        if modes.sum() > 0.0:
+            self.probability = floored(modes / modes.sum(), self.floor)
+        self.pending = pending / total
+        self.updates += 1
+
     @property
     def known(self) -> str | None:
-        """The mode whose posterior reached the threshold (``None``: none yet)."""
+        """The mode whose (joint) posterior reached the threshold (``None``: none yet)."""
         j = int(np.argmax(self.probability))
-        return self.names[j] if self.probability[j] >= self.threshold else None
+        return (
+            self.names[j] if (1.0 - self.pending) * self.probability[j] >= self.threshold else None
+        )

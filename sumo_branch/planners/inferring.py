@@ -12,6 +12,9 @@ cycle, by what the AV can tell from the HV's motion (:mod:`sumo_branch.models.in
   (with the believed driver, the AV and the HV ahead as they were); updates stop once the
   AV has left the HV's conflict zone (a stopped HV then goes on, which says nothing
   about its decision);
+- with ``inference.switch_delay_max_s`` > 0 the HV may still drive ``pi_before`` for
+  up to that long after branching, one more hypothesis of the posterior (see
+  :class:`~sumo_branch.models.inference.ModePosterior`);
 - the posterior goes to the planner as the branch probabilities
   (``HumanObservation.posterior``), and a policy whose posterior reaches the threshold
   as the known branch.
@@ -151,7 +154,9 @@ class InferringPlanner(PlannerWrapper):
             p_cross = self.kind.crossing_probability(self.scenario, xi_h, v_h, xi_a, v_a, human)
             prior = np.asarray(self.kind.model_probabilities(names, p_cross), dtype=float)
         s = self.settings
-        return ModePosterior.start(names, prior, s.sigma_mps2, s.floor, s.threshold)
+        return ModePosterior.start(
+            names, prior, s.sigma_mps2, s.floor, s.threshold, s.switch_delay_max_s
+        )
 
     def _update(
         self, i: int, human: HumanVehicle, posterior: ModePosterior, observation: Observation
@@ -171,8 +176,9 @@ class InferringPlanner(PlannerWrapper):
         ):
             return  # a stopped HV goes on now: its motion no longer tells its decision
         observed = (now.state.v_mps - before.state.v_mps) / dt
+        policies = (*human.policies, human.policy_before) if posterior.pending else human.policies
         predicted = predicted_accelerations(
-            human.policies,
+            policies,
             human.settings.driver.params(),
             before.state.xi_m,
             before.state.v_mps,
@@ -181,7 +187,10 @@ class InferringPlanner(PlannerWrapper):
             self.dt_sim_s,
             hv_ahead=self._hv_ahead(i, previous),
         )
-        posterior.update(observed, predicted)
+        if posterior.pending:  # the late switch's hypothesis: pi_before's prediction last
+            posterior.update(observed, predicted[:-1], dt, float(predicted[-1]))
+        else:
+            posterior.update(observed, predicted)
 
     def _av_cleared(self, human: HumanVehicle, ego_xi_m: float) -> bool:
         """The AV's rear has left the conflict zone on its route."""
