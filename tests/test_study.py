@@ -25,6 +25,8 @@ from sumo_branch.study import (
 )
 from sumo_branch.study.backends import BackendError
 from sumo_branch.study.figures import cost_per_variant, cycle_figures
+from sumo_branch.study.plan import plan_study
+from sumo_branch.study.runner import status_of
 
 pytestmark = pytest.mark.sumo
 
@@ -157,6 +159,28 @@ def test_changed_settings_are_run_again(tmp_path: Path, reference: StudyResults)
     assert outcome.ran == 1
     assert len(load_study(out).episodes) == 1  # the three of the old settings are left out
     assert run_study(changed, out, workers=1, progress=False).ran == 3
+
+
+def test_a_moved_checkout_keeps_its_finished_episodes(tmp_path: Path) -> None:
+    """Records name the scenario file by its absolute path; a study run again from a
+    moved checkout (another path, the same file name) finds them done, another scenario
+    file does not."""
+    study = load_study_file(write_study(tmp_path))
+    out = tmp_path / "out"
+    run_study(study, out, workers=1, progress=False, max_episodes=2)
+    specs = plan_study(study)
+    for path in (out / "episodes").glob("*.json"):
+        record = json.loads(path.read_text())
+        record["spec"]["scenario_file"] = "/elsewhere/sumo_branch/scenarios/merge.toml"
+        path.write_text(json.dumps(record))
+    assert sorted(status_of(specs, out).values()) == ["done", "done", "missing", "missing"]
+    assert len(load_study(out).episodes) == 2  # the tables read them too
+    assert run_study(study, out, workers=1, progress=False, max_episodes=0).already_done == 2
+    for path in (out / "episodes").glob("*.json"):
+        record = json.loads(path.read_text())
+        record["spec"]["scenario_file"] = "/elsewhere/sumo_branch/scenarios/merge_stream.toml"
+        path.write_text(json.dumps(record))
+    assert sorted(status_of(specs, out).values()) == ["changed", "changed", "missing", "missing"]
 
 
 def test_failed_episodes_are_recorded_and_retried(tmp_path: Path) -> None:

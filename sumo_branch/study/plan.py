@@ -14,6 +14,7 @@ import json
 import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -91,9 +92,23 @@ class EpisodeSpec:
         """Canonical JSON: equal for two specs that run the same episode."""
         return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
 
+    def moved_fingerprint(self) -> str:
+        """:meth:`fingerprint` with the scenario file's name in place of its path: a
+        checkout moved, or a study run from another clone, runs the same episodes (the
+        scenario file's name, the scenario and every setting still have to match)."""
+        return replace(self, scenario_file=Path(self.scenario_file).name).fingerprint()
+
+    def same_episode(self, other: EpisodeSpec) -> bool:
+        """Whether ``other`` runs the same episode, wherever the scenario file lies."""
+        return self.moved_fingerprint() == other.moved_fingerprint()
+
     def digest(self) -> str:
-        """A short hash of :meth:`fingerprint`."""
-        return hashlib.sha256(self.fingerprint().encode()).hexdigest()[:16]
+        """A short hash of :meth:`moved_fingerprint` (what ``study.json`` records)."""
+        return hashlib.sha256(self.moved_fingerprint().encode()).hexdigest()[:16]
+
+    def digests(self) -> tuple[str, str]:
+        """:meth:`digest` and the one studies recorded before it ignored the path."""
+        return self.digest(), hashlib.sha256(self.fingerprint().encode()).hexdigest()[:16]
 
 
 #: The spec's keys of an enumerated outcome (absent from a sampled spec's dict).

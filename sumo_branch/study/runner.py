@@ -97,7 +97,7 @@ def status_of(specs: Iterable[EpisodeSpec], out_dir: Path) -> dict[str, str]:
         record = read_record(episode_path(out_dir, spec.episode_id))
         if record is None:
             states[spec.episode_id] = "missing"
-        elif EpisodeSpec.from_dict(record["spec"]).fingerprint() != spec.fingerprint():
+        elif not EpisodeSpec.from_dict(record["spec"]).same_episode(spec):
             states[spec.episode_id] = "changed"
         else:
             states[spec.episode_id] = "done" if record.get("status") == "ok" else "failed"

@@ -187,7 +187,7 @@ def load_study(directory: str | Path) -> StudyResults:
         record = read_record(episode_path(directory, episode_id))
         if record is None or (
             episode_id in digests
-            and EpisodeSpec.from_dict(record["spec"]).digest() != digests[episode_id]
+            and digests[episode_id] not in EpisodeSpec.from_dict(record["spec"]).digests()
         ):
             missing.append(episode_id)  # not run yet, or run with other settings
             continue
