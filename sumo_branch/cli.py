@@ -215,6 +215,15 @@ def _format_summary(summary: dict[str, Any]) -> str:
             f"  fallbacks          {summary.get('fallbacks', 0)} cycles; safety layer "
             f"overrides {summary.get('safety_overrides', 0)}"
         )
+    if summary.get("trips_end_s") is not None:
+        unfinished = summary.get("trips_unfinished") or 0
+        after = summary.get("trip_collisions") or []
+        lines.append(
+            f"  trips              SUMO's drivers after the window, until "
+            f"{summary['trips_end_s']:.1f} s: "
+            + ("every trip complete" if not unfinished else f"{unfinished} unfinished at the cap")
+            + (f"; SUMO collisions after the window: {', '.join(after)}" if after else "")
+        )
     for vehicle_id, seen in (summary.get("inference") or {}).items():
         decided = seen["decided"] or "never sure"
         after = "" if seen["t_decide_s"] is None else f" {seen['t_decide_s']:.1f} s after s_br"

@@ -197,6 +197,10 @@ def run_episode(
             raise ValueError(f"u_decision must lie in [0, 1), got {u_decision!r}")
         u_decisions[0] = u_decision
     prefix = output_prefix(scenario, planner.name, seed)
+    # complete trips: SUMO runs on after the window (not when stopped early on purpose)
+    trip_cap_s = (
+        settings.sumo.trip_cap_s if settings.sumo.complete_trips and stop_at_s is None else 0.0
+    )
     with tempfile.TemporaryDirectory(prefix="sumo_branch_") as scratch:
         work_dir = Path(scratch)
         route_file = write_route_file(
@@ -207,7 +211,7 @@ def run_episode(
             route_files=(route_file, *scenario.additional_routes),
             step_s=settings.step_s,
             seed=seed,
-            end_s=settings.duration_s + 10.0 * settings.step_s,
+            end_s=settings.duration_s + trip_cap_s + 10.0 * settings.step_s,
             output_dir=out_dir,
             output_prefix=prefix,
             gui=gui,
@@ -223,6 +227,8 @@ def run_episode(
                 viewer.attach(sim)
             try:
                 loop.run(sim, settings.duration_s if stop_at_s is None else stop_at_s)
+                if stop_at_s is None and settings.sumo.complete_trips:
+                    loop.finish_trips(sim, settings.duration_s, trip_cap_s)
             finally:
                 if viewer is not None:
                     viewer.finish()
@@ -344,6 +350,9 @@ class _Loop:
         self.wrong_cycles = 0
         self.safety_overrides = 0
         self.sumo_collisions: set[str] = set()
+        self.trip_collisions: set[str] = set()  # after the window (complete trips)
+        self.trips_unfinished: int | None = None  # None: no complete trips run
+        self.trips_end_s: float | None = None
         self.red_light_violation = False
         self.cost = 0.0
         self.weights = settings.planner.weights.weights()
@@ -435,6 +444,33 @@ class _Loop:
                 if after is not None:
                     xi_after = ego_depart + after[0] - self.scenario.ego_conflict.s_conflict_m
                     self.red_light_violation |= crossed_on_red(xi_a, xi_after, red)
+
+    def finish_trips(self, sim: SumoSession, window_s: float, cap_s: float) -> None:
+        """After the window: every vehicle to SUMO's driver models until all have
+        arrived, at most ``cap_s`` [s]; the light keeps the world's schedule."""
+        for vehicle_id in (EGO_ID, *(human.vehicle_id for human in self.humans)):
+            sim.release(vehicle_id)
+        tls_id = self.light.decision.tls_id if self.light else None
+        light_state: str | None = None
+        t = sim.time_s
+        end_s = window_s + cap_s
+        while sim.expected_vehicles() > 0 and t < end_s - 1e-9:
+            if self.light is not None:
+                ego = sim.odometer(EGO_ID)
+                xi_a = (
+                    None
+                    if ego is None
+                    else self.ego.depart_pos_m + ego[0] - self.scenario.ego_conflict.s_conflict_m
+                )
+                wanted = "r" if self.light.update(t, xi_a) else "G"
+                if wanted != light_state:
+                    sim.set_light(tls_id, wanted * sim.light_links(tls_id))  # type: ignore[arg-type]
+                    light_state = wanted
+            sim.step()
+            self.trip_collisions.update(sim.colliding_vehicles())
+            t = sim.time_s
+        self.trips_unfinished = sim.expected_vehicles()
+        self.trips_end_s = t
 
     @staticmethod
     def _human_state(sim: SumoSession, human: HumanVehicle) -> tuple[float, float] | None:
@@ -729,6 +765,20 @@ class _Loop:
             # cycles the safety layer changed the planner's input (planners.safety_layer)
             "safety_overrides": self.safety_overrides,
             "duration_s": float(t[-1] + self.scenario.settings.step_s) if len(t) else 0.0,
+            # complete trips (sumo.complete_trips): when SUMO's run ended [s], the
+            # vehicles still in it or to depart then, collisions after the window
+            # (SUMO's drivers; not the planner's, not in ``collision``)
+            "trips_end_s": self.trips_end_s,
+            # each controlled vehicle's role in the trips table (others: background)
+            "roles": {
+                EGO_ID: "av",
+                **{
+                    h.vehicle_id: "sumo_hv" if by else "deciding_hv"
+                    for h, by in zip(self.humans, self.sumo_driven, strict=True)
+                },
+            },
+            "trips_unfinished": self.trips_unfinished,
+            "trip_collisions": sorted(self.trip_collisions),
             **several,
             **self._inference_summary(),
         }

@@ -59,10 +59,18 @@ class SumoSettings(_Settings):
         options: extra SUMO command-line options, passed through as given.
         additional_routes: extra ``.rou.xml`` files (e.g. background traffic driven by
             SUMO's own models), relative to the scenario file.
+        complete_trips: after the episode's window (``duration_s``) SUMO runs on, every
+            vehicle driven by SUMO's own models (the AV and the HVs handed back), until
+            every vehicle has arrived, so tripinfo holds complete trips; the closed-loop
+            cost and the safety checks stay those of the window.
+        trip_cap_s: at most this long after the window [s]; a trip unfinished then is
+            written with ``arrival = -1`` and counted (``trips_unfinished``).
     """
 
     options: list[str] = Field(default_factory=list)
     additional_routes: list[str] = Field(default_factory=list)
+    complete_trips: bool = True
+    trip_cap_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 120.0
 
 
 class EgoSettings(_Settings):

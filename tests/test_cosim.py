@@ -23,7 +23,7 @@ from sumo_branch.cosim import decision_draw, run_episode
 from sumo_branch.models.humans import av_leads, policy_acceleration
 from sumo_branch.scenario import load_scenario
 from sumo_branch.sumo.binaries import sumo_home
-from sumo_branch.sumo.geometry import conflict_point, route_geometry
+from sumo_branch.sumo.geometry import conflict_point, route_geometry, route_path
 from sumo_branch.sumo.netbuild import NETWORKS_DIR, find_netconvert
 from tests.conftest import ScriptedPlanner
 
@@ -451,3 +451,48 @@ def test_the_simulated_hv_yields_to_an_av_waiting_on_the_ramp_as_predicted() -> 
     )
     assert float(predicted(xi_h, 16.0, xi_h + 35.0, 0.0)) == pytest.approx(u_waiting, abs=1e-12)
     assert float(predicted(xi_h, 16.0, xi_h - 10.0, 16.0)) == pytest.approx(u_behind, abs=1e-12)
+
+
+# -- complete trips -------------------------------------------------------------------
+def _tripinfo(summary: dict) -> dict[str, dict[str, float]]:
+    root = ElementTree.parse(summary["outputs"]["tripinfo"]).getroot()
+    return {
+        trip.get("id", ""): {k: float(trip.get(k, "nan")) for k in ("arrival", "routeLength")}
+        for trip in root.iter("tripinfo")
+    }
+
+
+def test_trips_run_to_arrival_without_changing_the_window(tmp_path: Path) -> None:
+    """After the window SUMO's drivers finish every trip: every vehicle of merge_traffic
+    (AV, HV, the flow's background cars) arrives, the AV having driven its whole route;
+    the window's records, cost and checks are those of a run that stops at its end."""
+    scenario = load_scenario("merge_traffic", **LOOP)
+    complete = run_episode(scenario, seed=0, out_dir=tmp_path / "complete")
+    cut = run_episode(
+        scenario.with_overrides(**{"sumo.complete_trips": False}), seed=0, out_dir=tmp_path / "cut"
+    )
+    trips = _tripinfo(complete.summary)
+    assert len(trips) == 7 and all(trip["arrival"] > 0.0 for trip in trips.values())
+    assert complete.summary["trips_unfinished"] == 0
+    assert complete.summary["trips_end_s"] > scenario.settings.duration_s
+    # departed at depart_pos: the rest of its route (junctions' internal lanes included)
+    ego_route = route_path(scenario.network_file, scenario.settings.ego.route).length_m
+    assert trips["ego"]["routeLength"] == pytest.approx(
+        ego_route - scenario.settings.ego.depart_pos_m, abs=0.5
+    )
+    cut_trips = _tripinfo(cut.summary)
+    assert any(trip["arrival"] < 0.0 for trip in cut_trips.values())  # before: unfinished
+    assert cut.summary["trips_unfinished"] is None
+    pd.testing.assert_frame_equal(
+        complete.records.drop(columns="solve_ms"), cut.records.drop(columns="solve_ms")
+    )
+    for key in ("closed_loop_cost", "min_gap_m", "collision", "travel_time_s"):
+        assert complete.summary[key] == cut.summary[key], key
+
+
+def test_a_trip_unfinished_at_the_cap_is_marked_and_counted(tmp_path: Path) -> None:
+    scenario = load_scenario("merge_traffic", **LOOP, **{"sumo.trip_cap_s": 0.5})
+    summary = run_episode(scenario, seed=0, out_dir=tmp_path).summary
+    unfinished = [i for i, trip in _tripinfo(summary).items() if trip["arrival"] < 0.0]
+    assert summary["trips_unfinished"] == len(unfinished) > 0
+    assert summary["trips_end_s"] == pytest.approx(scenario.settings.duration_s + 0.5)

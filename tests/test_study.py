@@ -26,6 +26,7 @@ from sumo_branch.study import (
 from sumo_branch.study.backends import BackendError
 from sumo_branch.study.figures import cost_per_variant, cycle_figures
 from sumo_branch.study.plan import plan_study
+from sumo_branch.study.report import format_report
 from sumo_branch.study.runner import status_of
 
 pytestmark = pytest.mark.sumo
@@ -123,6 +124,13 @@ def test_rows_carry_grid_point_switches_seed_and_initial_state(reference: StudyR
     assert set(trips["id"]) == {"ego", "human"} and len(trips) == 2 * len(episodes)
     for column in ("duration", "routeLength", "timeLoss", "waitingTime", "departDelay"):
         assert trips[column].notna().all(), column
+    # complete trips: SUMO's drivers finish them after the 3 s window, each with its role
+    assert (trips["arrival"] > 3.0).all() and not trips["unfinished"].any()
+    assert dict(zip(trips["id"], trips["role"], strict=True)) == {
+        "ego": "av",
+        "human": "deciding_hv",
+    }
+    assert "trips: 8, 0 unfinished (av 0/4, deciding_hv 0/4 unfinished)" in format_report(reference)
     for episode_id in episodes["episode_id"]:
         assert (reference.directory / "sumo" / f"{episode_id}_tripinfo.xml").is_file()
         record = json.loads((reference.directory / "episodes" / f"{episode_id}.json").read_text())

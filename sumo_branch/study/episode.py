@@ -28,8 +28,12 @@ RECORD_FORMAT = 1
 #: SUMO output files kept per episode, by kind.
 SUMO_OUTPUTS = ("tripinfo", "statistics")
 
-#: Summary fields that are not table columns (file paths of the scratch folder).
-_DROPPED = ("outputs",)
+#: Summary fields that are not table columns (file paths of the scratch folder; the
+#: vehicles' roles, which go to the trips table).
+_DROPPED = ("outputs", "roles")
+
+#: A trip's role when the episode's summary does not name its vehicle.
+BACKGROUND = "background"
 
 #: tripinfo attributes that stay text (everything else numeric is a float).
 _TRIP_TEXT = frozenset({"id", "vType", "departLane", "arrivalLane", "devices", "vaporized"})
@@ -49,13 +53,21 @@ def run_spec(spec: EpisodeSpec) -> dict[str, Any]:
     """
     started = time.perf_counter()
     try:
-        summary, files = _run(spec)
+        summary, files, roles = _run(spec)
     except (Exception, SystemExit) as err:  # every failure is data, never a lost row
         detail = "".join(traceback.format_exception(err)[-6:])
         record = failed_record(spec, f"{type(err).__name__}: {err}", detail, started)
         record["worker"] = _worker_name()
         return record
-    trips = parse_tripinfo(files.get("tripinfo", ""))
+    trips = [
+        # arrival -1: still driving when SUMO's run ended (the window, or the trip cap)
+        {
+            **trip,
+            "role": roles.get(str(trip.get("id")), BACKGROUND),
+            "unfinished": trip.get("arrival", -1) < 0,
+        }
+        for trip in parse_tripinfo(files.get("tripinfo", ""))
+    ]
     record = _record(spec, "ok", None, None, started)
     record["worker"] = _worker_name()
     record.update(summary=summary, trips=trips, sumo_files=files)
@@ -119,7 +131,7 @@ def run_spec_episode(spec: EpisodeSpec, out_dir: Path, record_plans: bool = Fals
     )
 
 
-def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str]]:
+def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str], dict[str, str]]:
     with tempfile.TemporaryDirectory(prefix="sumo_branch_study_") as scratch:
         result = run_spec_episode(spec, Path(scratch))
         files = {}
@@ -127,7 +139,7 @@ def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str]]:
             path = result.summary.get("outputs", {}).get(kind)
             if path and Path(path).is_file():
                 files[kind] = Path(path).read_text(encoding="utf-8")
-    return flatten_summary(result.summary), files
+    return flatten_summary(result.summary), files, dict(result.summary.get("roles", {}))
 
 
 def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:

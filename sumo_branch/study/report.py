@@ -185,6 +185,24 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("_order").drop(columns="_order").reset_index(drop=True)
 
 
+def trips_line(trips: pd.DataFrame) -> str:
+    """``trips: N, U unfinished`` (per role), the line under a report's head ("" when
+    the study wrote no trips). A trip is unfinished when SUMO's run ended before it
+    arrived (``arrival = -1``): at the window's end, or at ``sumo.trip_cap_s``."""
+    if trips.empty or "arrival" not in trips:
+        return ""
+    unfinished = pd.to_numeric(trips["arrival"], errors="coerce").fillna(-1) < 0
+    line = f"\ntrips: {len(trips)}, {int(unfinished.sum())} unfinished"
+    if "role" in trips and trips["role"].notna().any():
+        roles = trips.assign(_unfinished=unfinished).groupby("role", sort=True)["_unfinished"]
+        line += (
+            " ("
+            + ", ".join(f"{role} {int(n.sum())}/{len(n)}" for role, n in roles)
+            + " unfinished)"
+        )
+    return line
+
+
 def _count(table: pd.DataFrame, column: str) -> int:
     if column not in table:
         return 0
@@ -213,6 +231,7 @@ def format_report(results: StudyResults, *, markdown: bool = False) -> str:
         f"study {results.name}: {len(episodes)} episodes ({failed} failed"
         + (f", {len(results.missing)} not run yet" if results.missing else "")
         + f"); {over}"
+        + trips_line(results.trips)
     )
     if summary.empty:
         return head + "\n(no episodes)"

@@ -29,6 +29,9 @@ SPEED_MODE_ALL_CHECKS_OFF = 32
 right-of-way or red-light checks), bit 5 on (inverted: disregard right of way inside
 junctions)."""
 
+SPEED_MODE_DEFAULT = 31
+"""SUMO's default speed mode, every check on: a vehicle handed back to SUMO's driver."""
+
 LANE_CHANGE_MODE_NONE = 0
 """Lane-change mode for the AV and the HV: no strategic, cooperative, speed-gain or
 keep-right changes, so each drives the lanes its path lengths were computed on."""
@@ -228,6 +231,18 @@ class SumoSession:
         vehicle.setLaneChangeMode(vehicle_id, LANE_CHANGE_MODE_NONE)
         vehicle.subscribe(vehicle_id, [_VAR_SPEED, _VAR_DISTANCE])
         self._subscribed.add(vehicle_id)
+
+    def release(self, vehicle_id: str) -> None:
+        """Hand a controlled vehicle back to SUMO's driver model (speed checks on, no
+        commanded speed); nothing if it has left the network."""
+        vehicle = self.api.vehicle
+        if vehicle_id in vehicle.getIDList():
+            vehicle.setSpeed(vehicle_id, -1.0)
+            vehicle.setSpeedMode(vehicle_id, SPEED_MODE_DEFAULT)
+
+    def expected_vehicles(self) -> int:
+        """Vehicles in the network or still to depart (SUMO's minimum expected number)."""
+        return int(self.api.simulation.getMinExpectedNumber())
 
     def observe(self, vehicle_id: str) -> None:
         """Subscribe to a vehicle's state and leave SUMO's driver model in charge (its
