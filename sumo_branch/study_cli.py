@@ -165,6 +165,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         aggregate,
         format_paired,
         format_report,
+        format_traffic_effect,
         paired_differences,
         reference_variant,
     )
@@ -177,6 +178,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if paired:
         print()
         print(paired)
+    traffic = format_traffic_effect(results, markdown=args.markdown)
+    if traffic:
+        print()
+        print(traffic)
     if args.csv is not None:
         args.csv.parent.mkdir(parents=True, exist_ok=True)
         aggregate(results).to_csv(args.csv, index=False)

@@ -5,6 +5,7 @@ and Parquet, report and figures."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -26,7 +27,7 @@ from sumo_branch.study import (
 from sumo_branch.study.backends import BackendError
 from sumo_branch.study.figures import cost_per_variant, cycle_figures
 from sumo_branch.study.plan import plan_study
-from sumo_branch.study.report import format_report
+from sumo_branch.study.report import format_report, traffic_effect, with_traffic_measures
 from sumo_branch.study.runner import status_of
 
 pytestmark = pytest.mark.sumo
@@ -379,3 +380,43 @@ def test_a_pool_that_breaks_between_two_submissions_spares_the_queue(monkeypatch
     # "a" ran; submitting "b" found the pool broken with nothing in flight, so "b" went
     # back to the queue and ran in the next pool, as did "c": nothing lost, no crash
     assert emitted == [{"spec": "a"}, {"spec": "b"}, {"spec": "c"}]
+
+
+def test_traffic_effect_by_hand() -> None:
+    """Two seeds, Branch and IDM: the HV's and the background's summed timeLoss per
+    episode, Branch minus IDM on the same seed; an episode with an unfinished trip is
+    left out of the pairs."""
+
+    rows = [
+        {"episode_id": f"{v}-{s}", "scenario": "m", "grid_index": 0, "variant": v,
+         "planner": v, "seed": s, "status": "ok"}
+        for v in ("branch", "idm") for s in (0, 1, 2)
+    ]  # fmt: skip
+    loss = {  # (variant, seed): (HV, background a, background b)
+        ("branch", 0): (3.0, 1.0, 2.0), ("idm", 0): (5.0, 1.5, 2.5),
+        ("branch", 1): (4.0, 0.0, 1.0), ("idm", 1): (4.5, 2.0, 2.0),
+        ("branch", 2): (1.0, 0.0, 0.0), ("idm", 2): (9.0, 9.0, 9.0),
+    }  # fmt: skip
+    trips = []
+    for (variant, seed), (hv, a, b) in loss.items():
+        for vid, role, t in (
+            ("ego", "av", 0.0),
+            ("human", "deciding_hv", hv),
+            ("bg.0", "background", a),
+            ("bg.1", "background", b),
+        ):
+            arrival = -1.0 if (variant, seed, vid) == ("idm", 2, "bg.1") else 30.0
+            trips.append({"episode_id": f"{variant}-{seed}", "id": vid, "role": role,
+                          "timeLoss": t, "duration": 20.0 + t, "arrival": arrival})  # fmt: skip
+    results = StudyResults(Path("x"), {"variants": ["branch", "idm"]}, pd.DataFrame(rows),
+                           pd.DataFrame(trips), [])  # fmt: skip
+    measured = with_traffic_measures(results).episodes.set_index("episode_id")
+    assert measured.loc["branch-0", "background_time_loss_s"] == 3.0
+    assert math.isnan(measured.loc["idm-2", "hv_time_loss_s"])  # its bg.1 never arrived
+    table = traffic_effect(results).set_index("measure")
+    hv = table.loc["hv_time_loss_s"]
+    assert hv["variant"] == "branch" and hv["reference"] == "idm" and hv["pairs"] == 2
+    assert hv["difference_mean"] == pytest.approx(((3 - 5) + (4 - 4.5)) / 2)
+    bg = table.loc["background_time_loss_s"]
+    assert bg["difference_mean"] == pytest.approx(((3 - 4) + (1 - 4)) / 2)
+    assert table.loc["hv_duration_s", "difference_mean"] == pytest.approx(-1.25)

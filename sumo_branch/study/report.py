@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -435,3 +436,90 @@ def _pm(mean: float, half: float) -> str:
     if half is None or math.isnan(half):
         return f"{mean:.2f}"
     return f"{mean:.2f} ± {half:.2f}"
+
+
+# -- the AV's effect on traffic -------------------------------------------------------
+#: Per-episode traffic measures from the trips table: column -> (roles, tripinfo field).
+TRAFFIC_MEASURES = {
+    "hv_time_loss_s": (("deciding_hv", "sumo_hv"), "timeLoss"),
+    "hv_duration_s": (("deciding_hv", "sumo_hv"), "duration"),
+    "background_time_loss_s": (("background",), "timeLoss"),
+    "background_duration_s": (("background",), "duration"),
+}
+
+
+def with_traffic_measures(results: StudyResults) -> StudyResults:
+    """``results`` with the episodes' traffic measures as columns: per episode the sum,
+    over the HVs' (deciding or SUMO-driven) and the background vehicles' trips, of
+    their timeLoss and duration [s] (:data:`TRAFFIC_MEASURES`). An episode with an
+    unfinished trip, or none of a role, has NaN there (left out of the pairs): a partial
+    trip's time loss is not comparable."""
+    episodes = results.episodes.copy()
+    trips = results.trips
+    if episodes.empty or trips.empty or "role" not in trips:
+        for column in TRAFFIC_MEASURES:
+            episodes[column] = math.nan
+        return replace(results, episodes=episodes)
+    arrival = pd.to_numeric(trips["arrival"], errors="coerce").fillna(-1.0)
+    incomplete = set(trips.loc[arrival < 0, "episode_id"])
+    for column, (roles, field) in TRAFFIC_MEASURES.items():
+        mine = trips[trips["role"].isin(roles)]
+        sums = pd.to_numeric(mine[field], errors="coerce").groupby(mine["episode_id"]).sum()
+        values = episodes["episode_id"].map(sums).astype(float)
+        values[episodes["episode_id"].isin(incomplete)] = math.nan
+        episodes[column] = values
+    return replace(results, episodes=episodes)
+
+
+def traffic_effect(results: StudyResults, baseline: str = "idm") -> pd.DataFrame:
+    """Each variant's traffic measures minus the ``baseline`` variant's (default the IDM
+    planner), paired on the same initial states (:func:`paired_differences`): how much
+    time the AV's planner costs the HVs and the background traffic.
+
+    Returns:
+        :func:`paired_differences`' rows with a ``measure`` column, one per measure of
+        :data:`TRAFFIC_MEASURES`; empty when the study has no such variant.
+    """
+    measured = with_traffic_measures(results)
+    try:
+        ref = reference_variant(measured, baseline)
+    except StudyError:
+        return pd.DataFrame()
+    tables = [
+        paired_differences(measured, ref, measure).assign(measure=measure)
+        for measure in TRAFFIC_MEASURES
+    ]
+    return pd.concat(tables, ignore_index=True)
+
+
+def format_traffic_effect(
+    results: StudyResults, baseline: str = "idm", *, markdown: bool = False
+) -> str:
+    """:func:`traffic_effect` as text (or Markdown): per variant and grid point the HVs'
+    and the background's summed timeLoss, and the paired difference from the baseline;
+    empty without trips or a baseline variant."""
+    table = traffic_effect(results, baseline)
+    if table.empty or table["pairs"].sum() == 0:
+        return ""
+    ref = str(table["reference"].iloc[0])
+    grid_keys = [k for k in results.grid_keys if k in table.columns]
+    head = (
+        "the AV's effect on traffic: summed timeLoss [s] of the HVs' and of the "
+        f"background vehicles' complete trips per episode, variant - {ref} over the same "
+        "seeds (episodes with an unfinished trip left out): mean ± 95% CI; > 0: the "
+        f"traffic loses more time than with {ref}"
+    )
+    loss = table[table["measure"].isin(("hv_time_loss_s", "background_time_loss_s"))]
+    headings = ["scenario", "variant", *grid_keys, "pairs"]
+    headings += ["HV timeLoss", f"vs {ref}", "background timeLoss", f"vs {ref}"]
+    lines = []
+    keys = ["scenario", "variant", *grid_keys]
+    for _, group in loss.groupby(keys, sort=False, dropna=False):
+        hv = group[group["measure"] == "hv_time_loss_s"].iloc[0]
+        bg = group[group["measure"] == "background_time_loss_s"].iloc[0]
+        cells = [str(hv["scenario"]), str(hv["variant"])] + [_cell(hv[k]) for k in grid_keys]
+        cells.append(str(hv["pairs"]))
+        for row in (hv, bg):
+            cells += [_num(row["mean"]), _pm(row["difference_mean"], row["difference_ci95"])]
+        lines.append(cells)
+    return head + "\n" + render_table(headings, lines, 2 + len(grid_keys), markdown=markdown)
