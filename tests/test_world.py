@@ -199,12 +199,14 @@ def test_front_invariant_by_hand() -> None:
     assert stops_behind(0.0, 14.0, 0.0, 0.2, 8.0, 8.05 + 1.22, 10.0, 4.0, 5.0)  # +0.71 m +0.5
 
 
-def test_the_safety_layer_wraps_the_merge_only() -> None:
+def test_the_safety_layer_wraps_the_kinds_with_an_hv() -> None:
     merge = make_planner("branch", load_scenario("merge", **{"planner.deadline_ms": math.inf}))
-    assert isinstance(merge, SafetyLayer)
+    assert isinstance(merge, SafetyLayer) and merge.active and not merge.crossing
     off = load_scenario("merge", **{"planner.safety_layer": False})
     assert not isinstance(make_planner("idm", off), SafetyLayer)
-    assert not isinstance(make_planner("idm", load_scenario("intersection")), SafetyLayer)
+    crossing = make_planner("idm", load_scenario("intersection"))
+    assert isinstance(crossing, SafetyLayer) and crossing.crossing and not crossing.active
+    assert not isinstance(make_planner("idm", load_scenario("traffic_light")), SafetyLayer)
 
 
 @pytest.mark.slow
@@ -250,6 +252,24 @@ def test_a_committed_av_drives_on_ahead_of_the_tailgater(case: str) -> None:
     summary = run_episode(with_layer, seed=seed, stop_at_s=10.0).summary
     assert not summary["collision"] and not summary["sumo_collisions"]
     assert summary["min_gap_m"] > 1.0
+    assert summary["safety_overrides"] > 0
+
+
+@pytest.mark.slow
+def test_a_committed_av_clears_the_crossing_instead_of_braking_in_it() -> None:
+    """robustness_intersection's noise_0.5 cell, seed 142 (the initial state as the study
+    drew it): the noisy HV comes early, the planner finds no plan while the AV is inside
+    the zone, and its fallback braked there (0.57 m into the margin); the layer drives
+    it on through the zone."""
+    state = {"ego.depart_pos_m": 224.848481, "ego.depart_speed_mps": 11.421534,
+             "human.depart_pos_m": 224.04683, "human.depart_speed_mps": 11.974294,
+             "human.s_br_m": 249.629007, "human.v_ref_before_mps": 8.629626}  # fmt: skip
+    world = {"world.human.accel_noise_mps2": 0.5, "planner.name": "branch"}
+    without = load_scenario("intersection", **state, **world, **{"planner.safety_layer": False})
+    assert run_episode(without, seed=142, stop_at_s=8.0).summary["min_gap_m"] < -0.5
+    summary = run_episode(load_scenario("intersection", **state, **world), seed=142,
+                          stop_at_s=8.0).summary  # fmt: skip
+    assert not summary["collision"] and summary["min_gap_m"] > 0.0
     assert summary["safety_overrides"] > 0
 
 

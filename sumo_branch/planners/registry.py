@@ -77,6 +77,6 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
         planner = InferringPlanner(planner, scenario)  # labels from the HVs' motion
     elif labelless:  # SUMO drives them: the world has no label to hand over
         planner = InferringPlanner(planner, scenario, only=labelless)
-    if settings.safety_layer and scenario.humans and scenario.conflict_kind.shares_lane_after:
-        planner = SafetyLayer(planner, scenario)
+    if settings.safety_layer and scenario.humans and scenario.conflict_kind.needs_human:
+        planner = SafetyLayer(planner, scenario)  # the merge's rules, the crossing's
     return planner

@@ -25,9 +25,18 @@ observed states and the belief's limits only:
   this way (one that would hit it at any speed the AV may drive) is not escaped: the
   episode's records show it.
 
+At a crossing (kinds with an HV and no shared lane) one rule, the crossing's rear rule:
+
+- **Clear the zone once committed**: when the planner has no plan (its fallback) while
+  the AV cannot stop before a conflict zone (its entry, margin included, at
+  ``brake_max_mps2``) and has not cleared it, and that zone's HV has not entered its own,
+  braking only stretches the AV's time in the zone towards the HV's arrival — the AV
+  drives on at ``accel_max_mps2`` instead, unless an HV is inside a zone the AV has not
+  cleared (then the fallback's braking stays).
+
 Every override is counted (the plan's ``info["safety"]``, the episode's
-``safety_overrides``). Kinds without a shared lane (the crossing, the light) pass through
-unchanged; their safety rests on the planners' own constraints.
+``safety_overrides``). The light passes through unchanged; its safety rests on the
+planners' own constraints.
 """
 
 from __future__ import annotations
@@ -140,6 +149,7 @@ class SafetyLayer(PlannerWrapper):
     OWN = PlannerWrapper.OWN | {
         "scenario",
         "active",
+        "crossing",
         "period_s",
         "brake_max",
         "comfort_brake",
@@ -153,7 +163,9 @@ class SafetyLayer(PlannerWrapper):
     def __init__(self, inner: Planner, scenario: Scenario) -> None:
         super().__init__(inner)
         self.scenario = scenario
-        self.active = bool(scenario.humans) and scenario.conflict_kind.shares_lane_after
+        kind = scenario.conflict_kind
+        self.active = bool(scenario.humans) and kind.shares_lane_after
+        self.crossing = bool(scenario.humans) and kind.needs_human and not kind.shares_lane_after
         ego = scenario.settings.ego
         self.period_s = scenario.settings.planner.period_s
         self.brake_max = ego.brake_max_mps2
@@ -167,6 +179,10 @@ class SafetyLayer(PlannerWrapper):
     def plan(self, observation: Observation) -> Plan:
         """The inner planner's plan, its first input overridden where a rule says so."""
         plan = self.inner.plan(observation)
+        if self.crossing and plan.fallback and self._clear_the_zone(observation):
+            return self._override(
+                plan, self.accel_max, "crossing: committed to the zone, clear it instead of braking"
+            )
         if not self.active:
             return plan
         u0 = float(plan.u0_mps2)
@@ -183,9 +199,34 @@ class SafetyLayer(PlannerWrapper):
                 u, rule = -self.brake_max, "front: cannot stop behind the HV ahead"
         if rule is None or u == u0:
             return plan
+        return self._override(plan, u, rule)
+
+    def _override(self, plan: Plan, u: float, rule: str) -> Plan:
+        """``plan`` with its first input ``u`` [m/s^2], counted, the rule in its info."""
+        if u == float(plan.u0_mps2):
+            return plan
         self.overrides += 1
-        info = {**plan.info, "safety": {"rule": rule, "u_planned_mps2": u0, "u_mps2": u}}
+        info = {**plan.info, "safety": {"rule": rule, "u_planned_mps2": plan.u0_mps2, "u_mps2": u}}
         return replace(plan, u0_mps2=u, info=info)
+
+    def _clear_the_zone(self, observation: Observation) -> bool:
+        """The crossing's rear rule (see the module): committed to a zone whose HV is
+        still outside it, and no HV inside a zone the AV has yet to clear."""
+        v_a = observation.ego.v_mps
+        stop_m = v_a * v_a / (2.0 * self.brake_max)
+        committed = False
+        for human, seen in zip(self.scenario.humans, observed_humans(observation), strict=False):
+            if seen.state is None:
+                continue
+            xi_a, xi_h = seen.ego_xi_m, seen.state.xi_m
+            cleared = xi_a - self.length >= human.ego_conflict.zone_length_m
+            hv_inside = (
+                xi_h >= 0.0 and xi_h - human.settings.length_m < human.conflict.zone_length_m
+            )
+            if hv_inside and not cleared:
+                return False
+            committed |= xi_a + stop_m > 0.0 and not cleared and xi_h < 0.0
+        return committed
 
     def _drive_on(
         self, observation: Observation, followers: list[tuple[float, float, float]]
