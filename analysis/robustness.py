@@ -6,10 +6,12 @@ Usage (after ``sumo-branch study robustness --out runs/robustness``)::
 
 Prints a Markdown table, one row per planner variant and world (the study's ``world``
 grid key): finished episodes (and failed ones: a cell with failures is incomplete),
-collisions with their one-sided 95 % upper bound, safety-layer overrides and fallbacks
-per 100 planning cycles, the smallest gap, mode inference's wrong decisions, its median
-time to decide and the share decided within ``dt_obs``, the mean closed-loop cost and
-its paired difference from the nominal world (same variant, same seeds) with a 95 % CI.
+collisions with their one-sided 95 % upper bound and how many of them could be a
+contact (at a crossing the gap includes the zone margin: a gap inside it cannot),
+safety-layer overrides and fallbacks per 100 planning cycles, the smallest gap, mode
+inference's wrong decisions, its median time to decide and the share decided within
+``dt_obs``, the mean closed-loop cost and its paired difference from the nominal world
+(same variant, same seeds) with a 95 % CI.
 Writes ``<study>_robustness.png`` and ``.pdf``: that difference per world, one marker per
 variant, collisions written above.
 """
@@ -32,8 +34,15 @@ NOMINAL = "nominal"
 DT_OBS_S = 0.6
 
 
-def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
-    """One row per variant x world (see the module docstring for the columns)."""
+def robustness_table(episodes: pd.DataFrame, margin_m: float = 0.0) -> pd.DataFrame:
+    """One row per variant x world (see the module docstring for the columns).
+
+    Args:
+        episodes: the study's episode rows.
+        margin_m: the margin the gap includes (the crossing's ``zone_margin_m``: its gap
+            is measured on zones widened by it, so a gap above ``-margin_m`` is inside
+            the margin and cannot be a contact; 0 at a merge: the bumper gap).
+    """
     ok = episodes[episodes["status"] == "ok"]
     rows = []
     for (variant, world), every in episodes.groupby(["variant", WORLD_KEY], sort=False):
@@ -46,6 +55,7 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
                     "episodes": 0,
                     "failed": len(every),
                     "collisions": 0,
+                    "contacts": 0,
                     "collision_ub95_pct": math.nan,
                     "overrides_per_100": math.nan,
                     "fallbacks_per_100": math.nan,
@@ -74,6 +84,9 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
             "episodes": len(group),
             "failed": len(every) - len(group),
             "collisions": collisions,
+            # collisions not inside the crossing's margin (there the gap stayed above
+            # -margin and SUMO saw no contact); at a merge every collision
+            "contacts": _contacts(group, margin_m),
             "collision_ub95_pct": 100 * rate_upper_95(collisions, len(group)),
             "overrides_per_100": 100 * _sum(group, "safety_overrides") / cycles,
             "fallbacks_per_100": 100 * _sum(group, "fallbacks") / cycles,
@@ -93,6 +106,22 @@ def robustness_table(episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _contacts(group: pd.DataFrame, margin_m: float) -> int:
+    """Collisions that may be a contact: all of them without a margin, else those whose
+    gap went past ``-margin_m`` or that SUMO saw."""
+    collided = group["collision"].astype(bool)
+    if margin_m <= 0.0:
+        return int(collided.sum())
+    sumo = (
+        pd.to_numeric(
+            group.get("sumo_collisions", pd.Series(0, index=group.index)), errors="coerce"
+        ).fillna(0)
+        > 0
+    )
+    inside = (pd.to_numeric(group["min_gap_m"]) >= -margin_m) & ~sumo
+    return int((collided & ~inside).sum())
+
+
 def _delays(group: pd.DataFrame) -> pd.Series:
     """Each episode's time from branching to the inference's first sure policy [s]."""
     if "inference_delay_s" not in group:
@@ -109,7 +138,7 @@ def _sum(group: pd.DataFrame, column: str) -> float:
 def markdown(table: pd.DataFrame) -> str:
     """The table as Markdown."""
     head = (
-        "| variant | world | n (failed) | collisions (95 % ub) "
+        "| variant | world | n (failed) | collisions (95 % ub) / possible contacts "
         "| overrides / fallbacks per 100 cycles | min gap [m] "
         "| inference wrong / median delay [s] / ≤ dt_obs | cost | vs nominal |"
     )
@@ -123,7 +152,7 @@ def markdown(table: pd.DataFrame) -> str:
         wrong = int(r["inference_wrong"])
         lines.append(
             f"| {r['variant']} | {r['world']} | {r['episodes']} ({r['failed']}) "
-            f"| {r['collisions']} (≤ {r['collision_ub95_pct']:.1f} %) "
+            f"| {r['collisions']} (≤ {r['collision_ub95_pct']:.1f} %) / {r['contacts']} "
             f"| {r['overrides_per_100']:.1f} / {r['fallbacks_per_100']:.1f} "
             f"| {r['min_gap_m']:.2f} | {wrong} / {delay} "
             f"| {r['cost']:.1f} ± {r['cost_ci95']:.1f} "
@@ -173,13 +202,27 @@ def figure(table: pd.DataFrame, path: Path, scenario: str) -> list[Path]:
     return written
 
 
+def _margin_m(results: object) -> float:
+    """The crossing's zone margin of the study's scenario (0 for other kinds)."""
+    from sumo_branch.scenario import load_scenario
+
+    files = {str(f) for f in results.episodes.get("scenario", pd.Series(dtype=str)).dropna()}  # type: ignore[attr-defined]
+    margins = []
+    for name in files:
+        scenario = load_scenario(name)
+        kind = scenario.conflict_kind
+        crossing = kind.needs_human and not kind.shares_lane_after
+        margins.append(scenario.settings.planner.zone_margin_m if crossing else 0.0)
+    return min(margins, default=0.0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("directory", type=Path, help="robustness study directory")
     parser.add_argument("--out", type=Path, default=Path("figures"), help="figure folder")
     args = parser.parse_args()
     results = load_study(args.directory)
-    table = robustness_table(results.episodes)
+    table = robustness_table(results.episodes, _margin_m(results))
     print(markdown(table))
     scenario = ", ".join(dict.fromkeys(results.episodes["scenario"].astype(str)))
     for path in figure(table, args.out / f"{results.name}_robustness", scenario):

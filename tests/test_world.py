@@ -397,3 +397,13 @@ def test_robustness_table_pairs_each_world_with_the_nominal() -> None:
     assert tail["overrides_per_100"] == pytest.approx(2.0) and tail["min_gap_m"] == 1.0
     assert table.loc["nominal", "vs_nominal"] == 0.0
     assert table.loc["noise", "failed"] == 1 and table.loc["noise", "episodes"] == 0
+    assert tail["contacts"] == 1  # the merge's bumper gap: every collision is a contact
+    # a crossing's gap includes its 1 m zone margin: -0.5 m is inside it, -1.5 m is not
+    crossing = pd.DataFrame(
+        [
+            {**rows[0], "seed": s, "collision": True, "min_gap_m": g}
+            for s, g in enumerate((-0.5, -1.5))
+        ]
+    )
+    inside = module.robustness_table(crossing, margin_m=1.0).iloc[0]
+    assert inside["collisions"] == 2 and inside["contacts"] == 1
