@@ -18,9 +18,11 @@ observed states and the belief's limits only:
   ``brake_max_mps2`` and the HV could not stop behind it if it braked): braking is the
   wrong way out when a follower is closer than the planner's model allows — it is what
   makes a tailgater hit the AV. When the planner has no plan (its fallback), the AV
-  instead drives on: at ``accel_max_mps2`` while a follower is within the planner's
-  ``d_safe_m`` bumper gap (or beside it), else tracking the faster of ``v_ref`` and the
-  followers' speeds within its comfort limits; always bounded by the front invariant.
+  instead drives on: at ``accel_max_mps2`` while a follower within the planner's
+  ``d_safe_m`` bumper gap (or beside it) closes in or is within half of it, else
+  tracking the faster of ``v_ref`` and the followers' speeds within its comfort limits
+  (a follower that keeps its distance is not run away from); always bounded by the
+  front invariant.
   A planner's own plan is never changed by this rule. A tailgater the AV cannot escape
   this way (one that would hit it at any speed the AV may drive) is not escaped: the
   episode's records show it.
@@ -231,12 +233,16 @@ class SafetyLayer(PlannerWrapper):
     def _drive_on(
         self, observation: Observation, followers: list[tuple[float, float, float]]
     ) -> float:
-        """Away from the followers ``(xi_a, xi_h, v_h)``: full acceleration while one is
-        within ``d_safe`` of the AV's rear, else track the faster of ``v_ref`` and their
-        speeds within the comfort limits (velocity tracking, gain 1/s)."""
+        """Away from the followers ``(xi_a, xi_h, v_h)``: full acceleration while one
+        within ``d_safe`` of the AV's rear closes in (faster than the AV) or is within
+        half of it, else track the faster of ``v_ref`` and their speeds within the
+        comfort limits (velocity tracking, gain 1/s): a follower that keeps its distance
+        is not run away from."""
         v = observation.ego.v_mps
-        if any(xi_a - self.length - xi_h < self.d_safe for xi_a, xi_h, _ in followers):
-            return self.accel_max
+        for xi_a, xi_h, v_h in followers:
+            gap = xi_a - self.length - xi_h
+            if gap < self.d_safe and (v_h > v or gap < 0.5 * self.d_safe):
+                return self.accel_max
         v_target = max(self.v_ref, *(v_h for _, _, v_h in followers))
         return max(-self.comfort_brake, min(self.accel_max, v_target - v))
 
