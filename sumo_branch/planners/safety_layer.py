@@ -199,16 +199,15 @@ class SafetyLayer(PlannerWrapper):
                 u, rule = u0, None  # driving on would break the front invariant
             elif not self._front_holds(observation, leaders, u0):
                 u, rule = -self.brake_max, "front: cannot stop behind the HV ahead"
-        if rule is None or u == u0:
-            return plan
-        return self._override(plan, u, rule)
+        return plan if rule is None else self._override(plan, u, rule)
 
     def _override(self, plan: Plan, u: float, rule: str) -> Plan:
         """``plan`` with its first input ``u`` [m/s^2], counted, the rule in its info."""
-        if u == float(plan.u0_mps2):
+        u0 = float(plan.u0_mps2)
+        if u == u0:
             return plan
         self.overrides += 1
-        info = {**plan.info, "safety": {"rule": rule, "u_planned_mps2": plan.u0_mps2, "u_mps2": u}}
+        info = {**plan.info, "safety": {"rule": rule, "u_planned_mps2": u0, "u_mps2": u}}
         return replace(plan, u0_mps2=u, info=info)
 
     def _clear_the_zone(self, observation: Observation) -> bool:
