@@ -354,6 +354,7 @@ class _Loop:
         self.trips_unfinished: int | None = None  # None: no complete trips run
         self.trips_end_s: float | None = None
         self.red_light_violation = False
+        self._light_shown: str | None = None  # the signal state set in SUMO ("r" / "G")
         self.cost = 0.0
         self.weights = settings.planner.weights.weights()
 
@@ -374,8 +375,6 @@ class _Loop:
                 sim.observe(vehicle_id)  # SUMO's driver model keeps driving it
             else:
                 sim.take_control(vehicle_id)
-        tls_id = self.light.decision.tls_id if self.light else None
-        light_state: str | None = None
         n_steps = round(duration_s / self.dt)
         steps_per_plan = self.scenario.steps_per_plan
         u_ego = 0.0
@@ -393,10 +392,7 @@ class _Loop:
             red = None
             if self.light is not None:
                 red = self.light.update(t, xi_a)
-                wanted = "r" if red else "G"
-                if wanted != light_state:
-                    sim.set_light(tls_id, wanted * sim.light_links(tls_id))  # type: ignore[arg-type]
-                    light_state = wanted
+                self._show_light(sim, red)
             inputs: list[float | None] = []
             for i, (human, agent) in enumerate(zip(self.humans, self.agents, strict=True)):
                 state = states[i]
@@ -445,13 +441,20 @@ class _Loop:
                     xi_after = ego_depart + after[0] - self.scenario.ego_conflict.s_conflict_m
                     self.red_light_violation |= crossed_on_red(xi_a, xi_after, red)
 
+    def _show_light(self, sim: SumoSession, red: bool) -> None:
+        """Set SUMO's signal to the light agent's colour when it changes."""
+        assert self.light is not None
+        wanted = "r" if red else "G"
+        if wanted != self._light_shown:
+            tls_id = self.light.decision.tls_id
+            sim.set_light(tls_id, wanted * sim.light_links(tls_id))
+            self._light_shown = wanted
+
     def finish_trips(self, sim: SumoSession, window_s: float, cap_s: float) -> None:
         """After the window: every vehicle to SUMO's driver models until all have
         arrived, at most ``cap_s`` [s]; the light keeps the world's schedule."""
         for vehicle_id in (EGO_ID, *(human.vehicle_id for human in self.humans)):
             sim.release(vehicle_id)
-        tls_id = self.light.decision.tls_id if self.light else None
-        light_state: str | None = None
         t = sim.time_s
         end_s = window_s + cap_s
         while sim.expected_vehicles() > 0 and t < end_s - 1e-9:
@@ -462,10 +465,7 @@ class _Loop:
                     if ego is None
                     else self.ego.depart_pos_m + ego[0] - self.scenario.ego_conflict.s_conflict_m
                 )
-                wanted = "r" if self.light.update(t, xi_a) else "G"
-                if wanted != light_state:
-                    sim.set_light(tls_id, wanted * sim.light_links(tls_id))  # type: ignore[arg-type]
-                    light_state = wanted
+                self._show_light(sim, self.light.update(t, xi_a))
             sim.step()
             self.trip_collisions.update(sim.colliding_vehicles())
             t = sim.time_s

@@ -186,13 +186,18 @@ def aggregate(results: StudyResults) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("_order").drop(columns="_order").reset_index(drop=True)
 
 
+def unfinished_trips(trips: pd.DataFrame) -> pd.Series:
+    """Per trip row: SUMO's run ended before it arrived (``arrival = -1``, or none)."""
+    return pd.to_numeric(trips["arrival"], errors="coerce").fillna(-1.0) < 0
+
+
 def trips_line(trips: pd.DataFrame) -> str:
     """``trips: N, U unfinished`` (per role), the line under a report's head ("" when
     the study wrote no trips). A trip is unfinished when SUMO's run ended before it
     arrived (``arrival = -1``): at the window's end, or at ``sumo.trip_cap_s``."""
     if trips.empty or "arrival" not in trips:
         return ""
-    unfinished = pd.to_numeric(trips["arrival"], errors="coerce").fillna(-1) < 0
+    unfinished = unfinished_trips(trips)
     line = f"\ntrips: {len(trips)}, {int(unfinished.sum())} unfinished"
     if "role" in trips and trips["role"].notna().any():
         roles = trips.assign(_unfinished=unfinished).groupby("role", sort=True)["_unfinished"]
@@ -460,8 +465,7 @@ def with_traffic_measures(results: StudyResults) -> StudyResults:
         for column in TRAFFIC_MEASURES:
             episodes[column] = math.nan
         return replace(results, episodes=episodes)
-    arrival = pd.to_numeric(trips["arrival"], errors="coerce").fillna(-1.0)
-    incomplete = set(trips.loc[arrival < 0, "episode_id"])
+    incomplete = set(trips.loc[unfinished_trips(trips), "episode_id"])
     for column, (roles, field) in TRAFFIC_MEASURES.items():
         mine = trips[trips["role"].isin(roles)]
         sums = pd.to_numeric(mine[field], errors="coerce").groupby(mine["episode_id"]).sum()
