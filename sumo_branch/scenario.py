@@ -230,6 +230,21 @@ class InferenceSettings(_Settings):
     switch_delay_max_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
 
 
+class TubeSettings(_Settings):
+    """The crossing's tube against a world that departs from the belief
+    (:mod:`sumo_branch.models.disturbance`).
+
+    Attributes:
+        kappa: standard deviations of the HV's position the tube covers; 0: no tube.
+        cap_s: the tube grows with the prediction time up to this [s].
+        window: planning periods whose residuals estimate the departure.
+    """
+
+    kappa: NonNegativeFloat = 2.0
+    cap_s: NonNegativeFloat = 2.0
+    window: Annotated[int, Field(ge=1, le=1000)] = 10
+
+
 class PlannerSettings(_Settings):
     """The AV's planner.
 
@@ -260,6 +275,9 @@ class PlannerSettings(_Settings):
             SUMO-driven HV has none: its policy is inferred); ``inferred`` — every HV's
             from its observed accelerations (recursive Bayes, ``inference``).
         inference: settings of the mode inference.
+        tube: at a crossing, the margin added to the HV's safety rows against an HV
+            that departs from its predicted motion, measured from its observed speeds
+            (zero in a world that is the belief).
         safety_layer: check the safety layer's front invariant and rear rule every
             cycle and override the planner's input where they say so
             (:mod:`sumo_branch.planners.safety_layer`).
@@ -279,6 +297,7 @@ class PlannerSettings(_Settings):
     max_scenarios: Annotated[int, Field(ge=1, le=64)] = 8
     observation: Literal["oracle", "inferred"] = "oracle"
     inference: InferenceSettings = Field(default_factory=InferenceSettings)
+    tube: TubeSettings = Field(default_factory=TubeSettings)
     safety_layer: bool = True
 
     @property

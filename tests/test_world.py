@@ -264,13 +264,39 @@ def test_a_committed_av_clears_the_crossing_instead_of_braking_in_it() -> None:
     state = {"ego.depart_pos_m": 224.848481, "ego.depart_speed_mps": 11.421534,
              "human.depart_pos_m": 224.04683, "human.depart_speed_mps": 11.974294,
              "human.s_br_m": 249.629007, "human.v_ref_before_mps": 8.629626}  # fmt: skip
-    world = {"world.human.accel_noise_mps2": 0.5, "planner.name": "branch"}
+    # the layer's rule alone: without the tube (which keeps this AV out of the trouble)
+    world = {"world.human.accel_noise_mps2": 0.5, "planner.name": "branch",
+             "planner.tube.kappa": 0.0}  # fmt: skip
     without = load_scenario("intersection", **state, **world, **{"planner.safety_layer": False})
     assert run_episode(without, seed=142, stop_at_s=8.0).summary["min_gap_m"] < -0.5
     summary = run_episode(load_scenario("intersection", **state, **world), seed=142,
                           stop_at_s=8.0).summary  # fmt: skip
     assert not summary["collision"] and summary["min_gap_m"] > 0.0
     assert summary["safety_overrides"] > 0
+
+
+@pytest.mark.slow
+def test_the_tube_keeps_a_planned_exit_clear_of_a_noisy_hv() -> None:
+    """robustness_intersection's noise_0.5 cell, seed 195: the plan leaves the zone with
+    the constraint's centimetre to spare, the noisy HV comes 3 cm early (2.6 cm into the
+    zone's margin, the layer's drive-through too late); with the tube measured from the
+    HV's speeds the AV keeps clear. In the belief's world the tube changes nothing."""
+    state = {"ego.depart_pos_m": 222.732801, "ego.depart_speed_mps": 10.637184,
+             "human.depart_pos_m": 224.616884, "human.depart_speed_mps": 11.035401,
+             "human.s_br_m": 252.75564, "human.v_ref_before_mps": 11.74445,
+             "planner.name": "branch"}  # fmt: skip
+    noise = {"world.human.accel_noise_mps2": 0.5}
+    no_tube = {"planner.tube.kappa": 0.0}
+    without = run_episode(load_scenario("intersection", **state, **noise, **no_tube), seed=195)
+    assert without.summary["collision"] and without.summary["min_gap_m"] < 0.0
+    summary = run_episode(load_scenario("intersection", **state, **noise), seed=195).summary
+    assert not summary["collision"] and summary["min_gap_m"] > 0.05
+    nominal = [
+        run_episode(load_scenario("intersection", **state, **extra), seed=195, stop_at_s=8.0)
+        for extra in ({}, no_tube)
+    ]
+    a, b = (r.records.drop(columns=["solve_ms"]) for r in nominal)
+    assert a.equals(b)
 
 
 @pytest.mark.slow

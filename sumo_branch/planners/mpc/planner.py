@@ -68,6 +68,7 @@ import casadi as ca
 import numpy as np
 
 from ...kinds.safety import Vehicle
+from ...models.disturbance import DeviationTube
 from ...scenario import Scenario
 from ...tree import (
     Phase,
@@ -185,6 +186,14 @@ class TreeMpcPlanner:
         self._ipopt_failed: set[Orders] = set()
         self._last_plan: Plan | None = None
         self._pre_branch: Observation | None = None
+        # the crossing's tube against an HV that departs from the belief
+        tube = planner.tube
+        self._tube: DeviationTube | None = (
+            DeviationTube(tube.kappa, scenario.settings.step_s, tube.cap_s, tube.window)
+            if tube.kappa > 0.0 and self.spec.has_human and self._crossing_kind()
+            else None
+        )
+        self._tube_from: Observation | None = None
         self._frozen_p: np.ndarray | None = None
         #: The cycle's time budget [ms] (``planner.deadline_ms``; ``inf``: exhaustive).
         self.deadline_ms: float = planner.budget_ms
@@ -220,6 +229,7 @@ class TreeMpcPlanner:
         """One planning cycle; never raises (failures give a fallback plan)."""
         start = time.perf_counter()
         self.last_cycle = None
+        self._observe_deviation(observation)
         self._budget = Budget(start, self.deadline_ms)
         self._rescues_from_ms = None
         if self._budget.finite:
@@ -237,6 +247,49 @@ class TreeMpcPlanner:
         if not observation.human_branched:
             self._pre_branch = observation
         return plan
+
+    # -- the tube ---------------------------------------------------------------------
+    def _crossing_kind(self) -> bool:
+        """A crossing: an HV, no shared lane (where the plan's exit is guarded only by
+        the constraint; at a merge the safety layer checks every plan's gap)."""
+        return self.kind.needs_human and not self.kind.shares_lane_after
+
+    def _observe_deviation(self, observation: Observation) -> None:
+        """Feed the tube the HV's observed speed against the belief's replay of the
+        period since the last cycle."""
+        tube = self._tube
+        if tube is None:
+            return
+        before, self._tube_from = self._tube_from, observation
+        if observation.human is None:
+            tube.reset()
+            return
+        if before is None or before.human is None:
+            return
+        period = observation.t_s - before.t_s
+        if period <= 0.0:
+            return
+        human = self.scenario.humans[0]
+        candidates = [human.policy_before, *human.policies]
+        resumed = self.kind.resumed_policy(human.decision)
+        if resumed is not None:
+            candidates.append(resumed)
+        ego_xi = before.humans[0].ego_xi_m if before.humans else before.ego.xi_m
+        tube.observe(
+            candidates,
+            human.settings.driver.params(),
+            (before.human.xi_m, before.human.v_mps, ego_xi, before.ego.v_mps),
+            observation.ego_u_prev_mps2,
+            observation.human.v_mps,
+            period,
+        )
+
+    def _tube_margins(self) -> np.ndarray | None:
+        """The tube of this cycle's steps [m] (``None``: no tube)."""
+        if self._tube is None:
+            return None
+        margins = self._tube.margins(self.dt_s * np.arange(1, self.spec.n_steps + 1))
+        return margins if np.any(margins > 0.0) else None
 
     # -- one cycle --------------------------------------------------------------------
     def _plan(self, observation: Observation, start: float) -> Plan:
@@ -296,6 +349,7 @@ class TreeMpcPlanner:
         self._last_plan = other._last_plan
         self._pre_branch = other._pre_branch
         self._frozen_p = other._frozen_p
+        self._tube, self._tube_from = other._tube, other._tube_from
 
     def problem(self, orders: Orders) -> TreeProblem:
         """The tree problem of a combination (built on first use, shared per process)."""
@@ -981,6 +1035,7 @@ class TreeMpcPlanner:
             v_ref_h=[p.v_ref_mps for p in policies],
             xi_stop_h=[p.xi_stop_m for p in policies],
             v_ref_before=settings.human.v_ref_before_mps,
+            tube_m=self._tube_margins(),
         )
 
     def _combinations(self, tree: ScenarioTree, human_present: bool) -> list[Orders]:

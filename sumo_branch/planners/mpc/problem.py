@@ -25,12 +25,13 @@ every OCP solver expects: ``[W_0, X_1, W_1, X_2, ..., W_{N-1}, X_N]``):
 
 Orders (structural, one NLP each): per branch ``ahead`` (AV first) or ``behind``; the
 safety constraints ``g + margin <= 0`` (``margin`` = 1 cm, above the solvers'
-tolerances), imposed at every SUMO step inside each prediction step (exact positions of
-the constant-input step, so the executed trajectory is checked where the simulator
-samples it; with ``dt = 2 step`` that is the midpoint and the end of each step), relaxed
-by ``relax[j]`` (inactive branch or no HV) through ``- relax * 1e4``. The rows are the
-conflict kind's declarative rule (:mod:`sumo_branch.kinds.safety`), rendered on the
-symbols:
+tolerances, plus the step's ``tube_m`` against a world that departs from the belief,
+:mod:`sumo_branch.models.disturbance`), imposed at every SUMO step inside each
+prediction step (exact positions of the constant-input step, so the executed trajectory
+is checked where the simulator samples it; with ``dt = 2 step`` that is the midpoint and
+the end of each step), relaxed by ``relax[j]`` (inactive branch or no HV) through
+``- relax * 1e4``. The rows are the conflict kind's declarative rule
+(:mod:`sumo_branch.kinds.safety`), rendered on the symbols:
 
 - merge behind: ``xi_A <= fmax(0, xi_H - L_H - d_safe)``;
 - merge ahead:  ``xi_H <= fmax(0, xi_A - L_A - d_safe)``;
@@ -603,9 +604,10 @@ class TreeProblem:
         """Safety rows ``g <= 0`` of step ``k``: at every SUMO step inside it."""
         spec = self.spec
         rows: list[Any] = []
-        fixed = self._fixed_margins()
+        tube = p["tube_m"][k]
+        fixed = self._fixed_margins(tube)
         for j, order in enumerate(self.orders):
-            relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M
+            relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M - tube
             for m in range(1, spec.substeps + 1):
                 tau = spec.dt_s * m / spec.substeps
                 xi_a = _position(state.xa[j], state.va[j], u[j], tau)
@@ -615,15 +617,17 @@ class TreeProblem:
                     rows.append(g - relax)
         return rows
 
-    def _fixed_margins(self) -> list[float | None]:
-        """Per branch: the safety margin where the HV's trajectory is fixed, else ``None``."""
-        return [None if var else SAFETY_MARGIN_M for var in self.hv_variables]
+    def _fixed_margins(self, tube: Any) -> list[Any]:
+        """Per branch: the safety margin (with the step's ``tube``) where the HV's
+        trajectory is fixed, else ``None``."""
+        return [None if var else SAFETY_MARGIN_M + tube for var in self.hv_variables]
 
     def _terminal_constraints(self, state: _State, p: Mapping[str, ca.SX]) -> list[Any]:
         rows: list[Any] = []
-        fixed = self._fixed_margins()
+        tube = p["tube_m"][self.spec.n_steps - 1]
+        fixed = self._fixed_margins(tube)
         for j, order in enumerate(self.orders):
-            relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M
+            relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M - tube
             g = terminal_constraint(
                 self.spec,
                 order,
