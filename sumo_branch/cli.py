@@ -138,6 +138,16 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         help="time budget of a tree-MPC planning cycle [ms], or inf (planner.deadline_ms; "
         "default the scenario's: inf in the shipped ones, else half the period)",
     )
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        metavar="KEY=VALUE",
+        type=cli_args.setting,
+        action="append",
+        default=[],
+        help="a dotted scenario setting, its value as TOML (repeatable), e.g. "
+        "--set active_humans=4 --set planner.d_safe_m=6.0",
+    )
 
 
 def _random_initial_option(parser: argparse.ArgumentParser) -> None:
@@ -166,7 +176,7 @@ def _scenario(args: argparse.Namespace) -> tuple[Any, dict[str, float]]:
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    overrides: dict[str, Any] = {}
+    overrides: dict[str, Any] = dict(args.settings)
     if args.planner:
         overrides["planner.name"] = args.planner
     if args.no_interaction:

@@ -9,6 +9,9 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import Any
+
+import tomllib
 
 
 def seed(text: str) -> int:
@@ -60,6 +63,21 @@ def output_dir(text: str) -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise argparse.ArgumentTypeError(f"{path} is not writable")
     return path
+
+
+def setting(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE``: a dotted scenario setting and its value, read as TOML
+    (``active_humans=4``, ``planner.d_safe_m=6.0``, ``planner.observation="inferred"``;
+    a bare word is a string)."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise argparse.ArgumentTypeError(f"need KEY=VALUE with a dotted key, got {text!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key, parsed
 
 
 def _integer(text: str) -> int:

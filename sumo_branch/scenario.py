@@ -328,6 +328,9 @@ class ScenarioFile(_Settings):
             tables work too): the HVs' ``driver``, ``decision``, ``v_ref_before_mps`` and
             the world-only ``reaction_delay_s``, ``accel_noise_mps2``, ``sumo``; the
             scenario's ``decision``. Empty: the world is the belief.
+        active_humans: only the first ``n`` of ``[[humans]]`` take part; the others,
+            with their ``[initial]`` and ``[world]`` keys, are left out (``None``: all).
+            A study grid over it varies the traffic's density on one file.
     """
 
     name: str = Field(min_length=1)
@@ -344,6 +347,7 @@ class ScenarioFile(_Settings):
     planner: PlannerSettings = Field(default_factory=PlannerSettings)
     initial: dict[str, tuple[float, float]] = Field(default_factory=dict)
     world: dict[str, Any] = Field(default_factory=dict)
+    active_humans: Annotated[int, Field(ge=0)] | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -352,7 +356,7 @@ class ScenarioFile(_Settings):
         the first entry (so ``human.depart_pos_m`` is an alias of ``humans.0.depart_pos_m``
         in overrides, ``[initial]`` and study grids)."""
         if not isinstance(data, Mapping) or "human" not in data:
-            return data
+            return _active_humans(data)
         data = dict(data)
         single = data.pop("human")
         humans = data.get("humans")
@@ -362,7 +366,7 @@ class ScenarioFile(_Settings):
             first = humans[0]
             merged = _deep_merge(dict(first), single) if isinstance(first, Mapping) else single
             data["humans"] = [merged, *humans[1:]]
-        return data
+        return _active_humans(data)
 
     @field_validator("initial", mode="before")
     @classmethod
@@ -781,6 +785,35 @@ def _anchor_paths(data: dict[str, Any], directory: Path) -> None:
             str((directory / p).resolve()) if isinstance(p, str) else p
             for p in sumo["additional_routes"]
         ]
+
+
+def _active_humans(data: Any) -> Any:
+    """``data`` with only its first ``active_humans`` HVs, and the ``[initial]`` and
+    ``[world]`` keys of the others dropped (unchanged without ``active_humans``)."""
+    if not isinstance(data, Mapping):
+        return data
+    count, humans = data.get("active_humans"), data.get("humans")
+    if count is None or not isinstance(humans, list):
+        return data
+    if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+        return data  # the field's own validation names the problem
+    if count > len(humans):
+        raise ValueError(
+            f"active_humans: {count} but the file has {len(humans)} [[humans]] entries"
+        )
+    data = dict(data, humans=humans[:count])
+
+    def kept(key: str) -> bool:
+        parts = world_key(key).split(".")
+        return not (len(parts) > 1 and parts[0] == "humans" and parts[1].isdigit()
+                    and int(parts[1]) >= count)  # fmt: skip
+
+    for table in ("initial", "world"):
+        value = data.get(table)
+        if isinstance(value, Mapping):
+            flat = flatten_settings(value) if table == "world" else flatten_ranges(value)
+            data[table] = {k: v for k, v in flat.items() if kept(k)}
+    return data
 
 
 def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:

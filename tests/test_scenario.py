@@ -329,3 +329,28 @@ def test_route_shorter_than_the_episode(tmp_path: Path) -> None:
     assert "374.0 m of route" in err.reason and "480 m" in err.reason
     # 30 s need 360 m, within the 364 m left after the [initial] range's farthest departure (186 m)
     load_scenario(_variant(tmp_path, "traffic_light", "duration_s = 30.0\n", "ok.toml"))
+
+
+def test_active_humans_keeps_the_first_hvs_and_their_keys() -> None:
+    """merge_dense has six HVs; active_humans = 2 keeps the head two, their [initial]
+    ranges and none of the others'."""
+    every = load_scenario("merge_dense")
+    two = load_scenario("merge_dense", active_humans=2)
+    assert every.n_humans == 6 and two.n_humans == 2
+    assert [h.vehicle_id for h in two.humans] == [h.vehicle_id for h in every.humans[:2]]
+    assert all(not k.startswith(("humans.2.", "humans.5.")) for k in two.settings.initial)
+    assert "humans.1.depart_pos_m" in two.settings.initial
+    with pytest.raises(ScenarioError, match="active_humans: 7 but the file has 6"):
+        load_scenario("merge_dense", active_humans=7)
+
+
+def test_cli_set_passes_a_setting(capsys: pytest.CaptureFixture) -> None:
+    from sumo_branch import cli_args
+
+    assert cli_args.setting("active_humans=4") == ("active_humans", 4)
+    assert cli_args.setting('planner.observation="inferred"') == ("planner.observation", "inferred")
+    assert cli_args.setting("planner.name=idm") == ("planner.name", "idm")  # a bare word
+    with pytest.raises(SystemExit) as stop:
+        main(["run", "merge", "--set", "nonsense"])
+    assert stop.value.code == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
