@@ -236,12 +236,13 @@ class TubeSettings(_Settings):
 
     Attributes:
         kappa: standard deviations of the HV's position the tube covers; 0: no tube.
-        cap_s: the tube grows with the prediction time up to this [s].
+        cap_s: the tube grows with the prediction time up to this [s] (the plan is solved
+            again every period: what matters is the error before the AV can react).
         window: planning periods whose residuals estimate the departure.
     """
 
     kappa: NonNegativeFloat = 2.0
-    cap_s: NonNegativeFloat = 2.0
+    cap_s: NonNegativeFloat = 1.0
     window: Annotated[int, Field(ge=1, le=1000)] = 10
 
 

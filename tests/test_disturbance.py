@@ -46,36 +46,51 @@ def test_no_departure_no_tube() -> None:
     tube = DeviationTube(2.0, 0.1)
     for _ in range(12):
         tube.add(1e-9, 2)  # SUMO's arithmetic
-    assert tube.sigma_mps2 == 0.0
-    assert not np.any(tube.margins(np.array([0.2, 1.0, 5.0])))
+    for early in (True, False):
+        assert tube.sigma_mps2(early) == 0.0
+        assert not np.any(tube.margins(np.array([0.2, 1.0, 5.0]), early))
 
 
 def test_one_policy_switch_is_not_a_departure() -> None:
-    """A switch inside a period leaves one residual: the median ignores it."""
+    """A switch inside a period leaves one residual: fewer than a quarter of the window."""
     tube = DeviationTube(2.0, 0.1, window=10)
     for r in [0.0] * 9 + [0.4]:
         tube.add(r, 2)
-    assert tube.sigma_mps2 == 0.0
+    assert tube.sigma_mps2(early=True) == 0.0
 
 
-def test_the_noise_is_estimated() -> None:
+def test_the_noise_is_estimated_on_both_sides() -> None:
     """White noise of 0.5 m/s^2 per 0.1 s step, two steps per period: the speed
-    residual is 0.1 * sqrt(2) * 0.5 * z; the estimate comes back within 5 %."""
+    residual is 0.1 * sqrt(2) * 0.5 * z; each side's estimate within 5 %."""
     rng = np.random.default_rng(3)
     tube = DeviationTube(2.0, 0.1, window=4000)
     for z in rng.normal(size=4000):
         tube.add(0.1 * math.sqrt(2.0) * 0.5 * z, 2)
-    assert tube.sigma_mps2 == pytest.approx(0.5, rel=0.05)
+    assert tube.sigma_mps2(early=True) == pytest.approx(0.5, rel=0.05)
+    assert tube.sigma_mps2(early=False) == pytest.approx(0.5, rel=0.05)
+
+
+def test_a_driver_that_is_only_slower_widens_only_the_late_tube() -> None:
+    """Residuals all negative (the HV always behind its prediction): the AV waiting for
+    it gets a tube, the AV passing ahead of it none."""
+    tube = DeviationTube(2.0, 0.1, window=10)
+    for r in np.linspace(-0.05, -0.15, 10):
+        tube.add(float(r), 2)
+    assert tube.sigma_mps2(early=True) == 0.0
+    assert tube.sigma_mps2(early=False) > 0.0
 
 
 def test_the_tube_by_hand() -> None:
     """kappa sigma sqrt(h t^3 / 3): 2 * 0.5 * sqrt(0.1 / 3) at 1 s, capped at 2 s."""
-    tube = DeviationTube(2.0, 0.1, cap_s=2.0, window=1)
-    tube.add(0.6744897501960817 * 0.1 * math.sqrt(2.0) * 0.5, 2)  # sigma = 0.5 exactly
-    margins = tube.margins(np.array([1.0, 2.0, 3.0]))
-    assert margins[0] == pytest.approx(math.sqrt(0.1 / 3.0))
-    assert margins[1] == pytest.approx(math.sqrt(0.8 / 3.0))
-    assert margins[2] == margins[1]
+    tube = DeviationTube(2.0, 0.1, cap_s=2.0, window=4)
+    r = 0.6744897501960817 * 0.1 * math.sqrt(2.0) * 0.5  # sigma = 0.5 exactly
+    for sign in (1.0, 1.0, -1.0, -1.0):
+        tube.add(sign * r, 2)
+    for early in (True, False):
+        margins = tube.margins(np.array([1.0, 2.0, 3.0]), early)
+        assert margins[0] == pytest.approx(math.sqrt(0.1 / 3.0))
+        assert margins[1] == pytest.approx(math.sqrt(0.8 / 3.0))
+        assert margins[2] == margins[1]
 
 
 def test_bad_tube_settings_are_refused() -> None:

@@ -42,7 +42,8 @@ def test_values_are_floats_and_missing_hv_blocks_are_not_packed() -> None:
         "v_ref_h",
         "xi_stop_h",
         "v_ref_before",
-        "tube_m",
+        "tube_ahead_m",
+        "tube_behind_m",
     }
 
 

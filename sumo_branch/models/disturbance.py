@@ -16,8 +16,14 @@ centimetres early then catches the AV inside the zone's margin.
   residual (a policy switch inside the period gives one outlier, hence the median
   below);
 - the residuals of the last ``window`` periods give a robust estimate of a white
-  acceleration noise, ``sigma = median |r| / 0.6745 / (h sqrt(n))`` with ``n`` SUMO steps
-  of ``h`` per period (a normal's median absolute value is ``0.6745 sigma``);
+  acceleration noise *per side*: an HV ahead of its prediction (``early``, positive
+  residuals) endangers an AV that passes first, one behind it (``late``) an AV that
+  waits for it to clear. Per side, ``sigma = median r / 0.6745 / (h sqrt(n))`` over the
+  residuals of that sign (a normal's half has median ``0.6745 sigma``; ``n`` SUMO steps
+  of ``h`` per period), and zero while fewer than a quarter of the window (at least
+  two) have that sign — so a policy switch inside one period, one outlier, is not a
+  departure, and a driver that is only ever slower (SUMO's Krauss dawdling, a yielding
+  driver) widens only the tube of the order it endangers;
 - the tube at prediction time ``t`` is ``kappa * sigma * sqrt(h t^3 / 3)`` — ``kappa``
   standard deviations of the position of a speed that random-walks with that noise,
   ignoring the driver's feedback (conservative), ``t`` capped at ``cap_s`` (beyond it
@@ -96,7 +102,7 @@ class DeviationTube:
         window: periods whose residuals the estimate uses.
     """
 
-    def __init__(self, kappa: float, step_s: float, cap_s: float = 2.0, window: int = 10) -> None:
+    def __init__(self, kappa: float, step_s: float, cap_s: float = 1.0, window: int = 10) -> None:
         if kappa < 0.0 or step_s <= 0.0 or cap_s < 0.0 or window < 1:
             raise ValueError("DeviationTube needs kappa >= 0, step_s > 0, cap_s >= 0, window >= 1")
         self.kappa = kappa
@@ -110,10 +116,10 @@ class DeviationTube:
         self._residuals.clear()
 
     def add(self, residual_mps: float, steps_per_period: int) -> None:
-        """One period's speed residual [m/s] (the smallest over the candidate policies)."""
+        """One period's signed speed residual [m/s], observed minus predicted (of the
+        candidate policy that predicted best): > 0, the HV is ahead of its prediction."""
         self._steps_per_period = max(1, steps_per_period)
-        r = abs(residual_mps)
-        self._residuals.append(0.0 if r < RESIDUAL_FLOOR_MPS else r)
+        self._residuals.append(0.0 if abs(residual_mps) < RESIDUAL_FLOOR_MPS else residual_mps)
 
     def observe(
         self,
@@ -139,30 +145,32 @@ class DeviationTube:
         """
         n = max(1, round(period_s / self.step_s))
         xi_h, v_h, xi_a, v_a = before
-        residual = min(
-            abs(
-                v_h_now_mps
-                - replayed_speed(p, params, xi_h, v_h, xi_a, v_a, u_a_mps2, n, self.step_s)
-            )
+        residuals = [
+            v_h_now_mps - replayed_speed(p, params, xi_h, v_h, xi_a, v_a, u_a_mps2, n, self.step_s)
             for p in candidates
-        )
+        ]
+        residual = min(residuals, key=abs)
         self.add(residual, n)
         return residual
 
-    @property
-    def sigma_mps2(self) -> float:
-        """Estimated white acceleration noise per SUMO step [m/s^2] (0 without residuals)."""
-        if not self._residuals or self.kappa == 0.0:
+    def sigma_mps2(self, early: bool) -> float:
+        """Estimated white acceleration noise per SUMO step [m/s^2] of one side: the HV
+        ahead of its prediction (``early``) or behind it; 0 without enough residuals."""
+        if self.kappa == 0.0:
             return 0.0
-        median = float(np.median(np.asarray(self._residuals)))
-        if median == 0.0:
+        side = [r if early else -r for r in self._residuals]
+        side = [r for r in side if r > 0.0]
+        if len(side) < max(2, self._residuals.maxlen // 4 if self._residuals.maxlen else 2):
             return 0.0
+        median = float(np.median(np.asarray(side)))
         return median / _MEDIAN_ABS_NORMAL / (self.step_s * math.sqrt(self._steps_per_period))
 
-    def margins(self, t_s: np.ndarray) -> np.ndarray:
-        """The tube [m] at prediction times ``t_s`` [s] after now."""
+    def margins(self, t_s: np.ndarray, early: bool) -> np.ndarray:
+        """The tube [m] at prediction times ``t_s`` [s] after now against an HV ahead of
+        its prediction (``early``: for the orders where the AV passes first) or behind
+        it (the AV waits for it)."""
         t = np.minimum(np.maximum(np.asarray(t_s, dtype=float), 0.0), self.cap_s)
-        sigma = self.sigma_mps2
+        sigma = self.sigma_mps2(early)
         if sigma == 0.0:
             return np.zeros_like(t)
         return self.kappa * sigma * np.sqrt(self.step_s * t**3 / 3.0)

@@ -33,8 +33,10 @@ class CycleParameters:
         v_ref_h: ``(J,)`` reference speeds of the HV's policies [m/s].
         xi_stop_h: ``(J,)`` stopping positions of the HV's policies [m].
         v_ref_before: reference speed of ``pi_before`` [m/s].
-        tube_m: ``(N,)`` added to the margin of the HV's safety rows of each step [m]
-            (:mod:`sumo_branch.models.disturbance`; ``None``: none).
+        tube_ahead_m: ``(N,)`` added to the margin of the HV's safety rows of each step
+            in the branches where the AV passes first [m] (against an HV ahead of its
+            prediction, :mod:`sumo_branch.models.disturbance`; ``None``: none).
+        tube_behind_m: the same where the AV waits for the HV (against one behind it).
     """
 
     x0_a: np.ndarray
@@ -51,7 +53,8 @@ class CycleParameters:
     v_ref_h: np.ndarray | None = None
     xi_stop_h: np.ndarray | None = None
     v_ref_before: float | None = None
-    tube_m: np.ndarray | None = None
+    tube_ahead_m: np.ndarray | None = None
+    tube_behind_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -82,7 +85,8 @@ class CycleParameters:
             ("v_ref_h", n_br, 1),
             ("xi_stop_h", n_br, 1),
             ("v_ref_before", 1, 1),
-            ("tube_m", n, 1),
+            ("tube_ahead_m", n, 1),
+            ("tube_behind_m", n, 1),
         )
 
     def blocks(self) -> dict[str, Any]:

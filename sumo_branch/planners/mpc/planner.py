@@ -284,11 +284,12 @@ class TreeMpcPlanner:
             period,
         )
 
-    def _tube_margins(self) -> np.ndarray | None:
-        """The tube of this cycle's steps [m] (``None``: no tube)."""
+    def _tube_margins(self, early: bool) -> np.ndarray | None:
+        """The tube of this cycle's steps [m] against an HV ahead of (``early``) or
+        behind its prediction (``None``: none)."""
         if self._tube is None:
             return None
-        margins = self._tube.margins(self.dt_s * np.arange(1, self.spec.n_steps + 1))
+        margins = self._tube.margins(self.dt_s * np.arange(1, self.spec.n_steps + 1), early)
         return margins if np.any(margins > 0.0) else None
 
     # -- one cycle --------------------------------------------------------------------
@@ -1035,7 +1036,8 @@ class TreeMpcPlanner:
             v_ref_h=[p.v_ref_mps for p in policies],
             xi_stop_h=[p.xi_stop_m for p in policies],
             v_ref_before=settings.human.v_ref_before_mps,
-            tube_m=self._tube_margins(),
+            tube_ahead_m=self._tube_margins(early=True),
+            tube_behind_m=self._tube_margins(early=False),
         )
 
     def _combinations(self, tree: ScenarioTree, human_present: bool) -> list[Orders]:

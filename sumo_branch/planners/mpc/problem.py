@@ -25,8 +25,9 @@ every OCP solver expects: ``[W_0, X_1, W_1, X_2, ..., W_{N-1}, X_N]``):
 
 Orders (structural, one NLP each): per branch ``ahead`` (AV first) or ``behind``; the
 safety constraints ``g + margin <= 0`` (``margin`` = 1 cm, above the solvers'
-tolerances, plus the step's ``tube_m`` against a world that departs from the belief,
-:mod:`sumo_branch.models.disturbance`), imposed at every SUMO step inside each
+tolerances, plus the step's tube, ``tube_ahead_m`` or ``tube_behind_m`` by the order,
+against a world that departs from the belief, :mod:`sumo_branch.models.disturbance`),
+imposed at every SUMO step inside each
 prediction step (exact positions of the constant-input step, so the executed trajectory
 is checked where the simulator samples it; with ``dt = 2 step`` that is the midpoint and
 the end of each step), relaxed by ``relax[j]`` (inactive branch or no HV) through
@@ -604,29 +605,34 @@ class TreeProblem:
         """Safety rows ``g <= 0`` of step ``k``: at every SUMO step inside it."""
         spec = self.spec
         rows: list[Any] = []
-        tube = p["tube_m"][k]
-        fixed = self._fixed_margins(tube)
         for j, order in enumerate(self.orders):
+            tube = self._tube(p, order, k)
+            fixed = self._fixed_margin(j, tube)
             relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M - tube
             for m in range(1, spec.substeps + 1):
                 tau = spec.dt_s * m / spec.substeps
                 xi_a = _position(state.xa[j], state.va[j], u[j], tau)
                 xi_h = _position(state.xh[j], state.vh[j], uh[j], tau)
-                g = order_constraint(spec, order, spec.branches[j], xi_a, xi_h, fixed[j])
+                g = order_constraint(spec, order, spec.branches[j], xi_a, xi_h, fixed)
                 if g is not None:
                     rows.append(g - relax)
         return rows
 
-    def _fixed_margins(self, tube: Any) -> list[Any]:
-        """Per branch: the safety margin (with the step's ``tube``) where the HV's
-        trajectory is fixed, else ``None``."""
-        return [None if var else SAFETY_MARGIN_M + tube for var in self.hv_variables]
+    @staticmethod
+    def _tube(p: Mapping[str, ca.SX], order: str, k: int) -> Any:
+        """The tube of step ``k`` for a branch of ``order`` (the AV first: against an HV
+        ahead of its prediction; else one behind it)."""
+        return p["tube_ahead_m"][k] if order == AHEAD else p["tube_behind_m"][k]
+
+    def _fixed_margin(self, j: int, tube: Any) -> Any:
+        """Branch ``j``'s safety margin (with ``tube``) where the HV's trajectory is
+        fixed, else ``None``."""
+        return None if self.hv_variables[j] else SAFETY_MARGIN_M + tube
 
     def _terminal_constraints(self, state: _State, p: Mapping[str, ca.SX]) -> list[Any]:
         rows: list[Any] = []
-        tube = p["tube_m"][self.spec.n_steps - 1]
-        fixed = self._fixed_margins(tube)
         for j, order in enumerate(self.orders):
+            tube = self._tube(p, order, self.spec.n_steps - 1)
             relax = RELAX_M * p["relax"][j] - SAFETY_MARGIN_M - tube
             g = terminal_constraint(
                 self.spec,
@@ -635,7 +641,7 @@ class TreeProblem:
                 state.xa[j],
                 state.va[j],
                 state.xh[j],
-                fixed[j],
+                self._fixed_margin(j, tube),
             )
             if g is not None:
                 rows.append(g - relax)
