@@ -96,3 +96,38 @@ def test_the_tube_by_hand() -> None:
 def test_bad_tube_settings_are_refused() -> None:
     with pytest.raises(ValueError, match="kappa"):
         DeviationTube(-1.0, 0.1)
+
+
+@pytest.mark.slow
+def test_the_joint_planner_measures_each_hv_and_changes_nothing_in_the_beliefs_world() -> None:
+    """intersection_two_way (two HVs, the joint tree): with noise in the world both HVs'
+    tubes open and change the AV's inputs; in the belief's world the episode is bit for
+    bit the one without tubes."""
+    from sumo_branch.cosim import run_episode
+    from sumo_branch.planners import make_planner
+
+    exhaustive = {"planner.deadline_ms": math.inf}  # no timing in the comparisons
+    noise = {"world.humans.0.accel_noise_mps2": 0.5, "world.humans.1.accel_noise_mps2": 0.5}
+    no_tube = {"planner.tube.kappa": 0.0}
+    noisy = load_scenario("intersection_two_way", **noise, **exhaustive)
+    planner = make_planner("branch", noisy)
+    with_tube = run_episode(noisy, planner, seed=3, stop_at_s=8.0)
+    while hasattr(planner, "inner"):  # the safety layer, the inference
+        planner = planner.inner
+    tubes = planner._tubes
+    assert tubes.active
+    assert all(t.sigma_mps2(early=True) > 0.0 for t in tubes.tubes)
+    without = run_episode(
+        load_scenario("intersection_two_way", **noise, **exhaustive, **no_tube),
+        seed=3,
+        stop_at_s=8.0,
+    )
+    assert not with_tube.records["ego_u_mps2"].equals(without.records["ego_u_mps2"])
+    nominal = [
+        run_episode(
+            load_scenario("intersection_two_way", **exhaustive, **extra), seed=3, stop_at_s=6.0
+        )
+        for extra in ({}, no_tube)
+    ]
+    a, b = (r.records.drop(columns=["solve_ms"]) for r in nominal)
+    assert a.equals(b)

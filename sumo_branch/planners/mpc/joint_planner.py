@@ -57,6 +57,7 @@ from .solver import (
     SolverSettings,
     set_wall_deadline,
 )
+from .tube import ObservedTubes
 from .variants import CONTINGENCY_WEIGHT
 
 #: Where an absent HV is put in the fixed trajectories (its rows are off) [m].
@@ -135,6 +136,7 @@ class JointTreeMpcPlanner:
                 f"scenario {scenario.name}: the HVs of a merge must drive one lane (one "
                 "route) so that they keep their order"
             )
+        self._tubes = ObservedTubes(scenario)  # each HV's, at a crossing
         self._last_plan: Plan | None = None
         self._last_solved: Plan | None = None  # the last plan that is not a fallback
         self._last_options: dict[tuple[str, ...], Option] = {}
@@ -168,6 +170,7 @@ class JointTreeMpcPlanner:
         if budget.finite:
             set_wall_deadline(start + self.deadline_ms * 1e-3)
         try:
+            self._tubes.observe(observation)
             plan = self._plan(observation, start, budget)
         except Exception as err:  # the loop must go on: report, fall back
             reason = f"error: {type(err).__name__}: {err}".splitlines()[0]
@@ -321,8 +324,22 @@ class JointTreeMpcPlanner:
         }
         if not self.reacting:
             base["fixed_xi"] = fixed_xi.reshape(fixed_xi.shape[0], s_n * h_n)
+            base.update(self._tube_values(fixed_xi.shape[0]))
         allowed = self._allowed(observation)
         return _Cycle(tree, problem, base, fixed_xi, fixed_v, allowed, real.n_columns)
+
+    def _tube_values(self, rows: int) -> dict[str, np.ndarray]:
+        """Every HV's tube at the horizon's SUMO steps (``rows`` of ``fixed_xi``), against
+        it ahead of its prediction and behind it (:mod:`.tube`); none where all are 0."""
+        times = np.arange(rows) * (self.n_steps * self.dt_s / (rows - 1))
+        values = {}
+        for name, early in (("tube_early", True), ("tube_late", False)):
+            tube = np.stack(
+                [self._tubes.margins(i, times, early) for i in range(len(self.humans))], axis=1
+            )
+            if np.any(tube > 0.0):
+                values[name] = tube
+        return values
 
     def _modes(
         self, observation: Observation, i: int, human: HumanVehicle, seen: HumanObservation

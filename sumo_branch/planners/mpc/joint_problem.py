@@ -314,6 +314,8 @@ class JointProblem:
             ("fixed_xi", n * m + 1, sh),
             ("fixed_on", sh, 1),
             ("fixed_ahead", sh, 1),
+            ("tube_early", n * m + 1, 0 if spec.reacting else h_n),
+            ("tube_late", n * m + 1, 0 if spec.reacting else h_n),
             ("leader_xi", n * m + 1, s_n if spec.reacting else 0),
             ("leader_on", s_n if spec.reacting else 0, 1),
             ("react_on", s_n, 1),
@@ -434,9 +436,17 @@ class JointProblem:
                         if rule is None:
                             continue
                         relax = self._relax(p["fixed_on"][col], p["fixed_ahead"][col], order)
-                        row = rule.row(xi_a + human.ego_offset_m, xi_h, SAFETY_MARGIN_M)
+                        xi_t = xi_h + self._tube(p, order, k * m_n + m, i)
+                        row = rule.row(xi_a + human.ego_offset_m, xi_t, SAFETY_MARGIN_M)
                         rows.append(row - relax)
         return rows
+
+    @staticmethod
+    def _tube(p: dict[str, ca.SX], order: str, row: int, i: int) -> Any:
+        """HV ``i``'s shift at SUMO step ``row`` of the horizon against a world that
+        departs from the belief (:mod:`sumo_branch.models.disturbance`): ahead of its
+        prediction where the AV passes first, behind it where the AV waits."""
+        return p["tube_early"][row, i] if order == AHEAD else -p["tube_late"][row, i]
 
     @property
     def _reacting(self) -> bool:
@@ -465,7 +475,7 @@ class JointProblem:
                     g = rule.terminal_row(
                         state["xa"][s] + human.ego_offset_m,
                         state["va"][s],
-                        p["fixed_xi"][end, col],
+                        p["fixed_xi"][end, col] + self._tube(p, order, end, i),
                         spec.comfort_brake_mps2,
                         SAFETY_MARGIN_M,
                     )

@@ -68,7 +68,6 @@ import casadi as ca
 import numpy as np
 
 from ...kinds.safety import Vehicle
-from ...models.disturbance import DeviationTube
 from ...scenario import Scenario
 from ...tree import (
     Phase,
@@ -95,6 +94,7 @@ from .problem import (
 )
 from .pruning import OrderRelaxations
 from .solver import IPOPT, SQP, SQP_QUICK, STOPPED_STATUS, SolverSettings, set_wall_deadline
+from .tube import ObservedTubes
 
 #: Order-aware initial guess: fractions of the AV's acceleration / comfortable braking.
 GUESS_ACCEL_FRACTION = 0.8
@@ -187,14 +187,7 @@ class TreeMpcPlanner:
         self._last_plan: Plan | None = None
         self._pre_branch: Observation | None = None
         # the crossing's tube against an HV that departs from the belief
-        tube = planner.tube
-        self._tube: DeviationTube | None = (
-            DeviationTube(tube.kappa, scenario.settings.step_s, tube.cap_s, tube.window)
-            if tube.kappa > 0.0 and self.spec.has_human and self._crossing_kind()
-            else None
-        )
-        self._tube_from: Observation | None = None
-        self._frozen_p: np.ndarray | None = None
+        self._tubes = ObservedTubes(scenario)
         #: The cycle's time budget [ms] (``planner.deadline_ms``; ``inf``: exhaustive).
         self.deadline_ms: float = planner.budget_ms
         self._budget = Budget(time.perf_counter())
@@ -229,7 +222,7 @@ class TreeMpcPlanner:
         """One planning cycle; never raises (failures give a fallback plan)."""
         start = time.perf_counter()
         self.last_cycle = None
-        self._observe_deviation(observation)
+        self._tubes.observe(observation)
         self._budget = Budget(start, self.deadline_ms)
         self._rescues_from_ms = None
         if self._budget.finite:
@@ -249,47 +242,11 @@ class TreeMpcPlanner:
         return plan
 
     # -- the tube ---------------------------------------------------------------------
-    def _crossing_kind(self) -> bool:
-        """A crossing: an HV, no shared lane (where the plan's exit is guarded only by
-        the constraint; at a merge the safety layer checks every plan's gap)."""
-        return self.kind.needs_human and not self.kind.shares_lane_after
-
-    def _observe_deviation(self, observation: Observation) -> None:
-        """Feed the tube the HV's observed speed against the belief's replay of the
-        period since the last cycle."""
-        tube = self._tube
-        if tube is None:
-            return
-        before, self._tube_from = self._tube_from, observation
-        if observation.human is None:
-            tube.reset()
-            return
-        if before is None or before.human is None:
-            return
-        period = observation.t_s - before.t_s
-        if period <= 0.0:
-            return
-        human = self.scenario.humans[0]
-        candidates = [human.policy_before, *human.policies]
-        resumed = self.kind.resumed_policy(human.decision)
-        if resumed is not None:
-            candidates.append(resumed)
-        ego_xi = before.humans[0].ego_xi_m if before.humans else before.ego.xi_m
-        tube.observe(
-            candidates,
-            human.settings.driver.params(),
-            (before.human.xi_m, before.human.v_mps, ego_xi, before.ego.v_mps),
-            observation.ego_u_prev_mps2,
-            observation.human.v_mps,
-            period,
-        )
-
     def _tube_margins(self, early: bool) -> np.ndarray | None:
         """The tube of this cycle's steps [m] against an HV ahead of (``early``) or
         behind its prediction (``None``: none)."""
-        if self._tube is None:
-            return None
-        margins = self._tube.margins(self.dt_s * np.arange(1, self.spec.n_steps + 1), early)
+        times = self.dt_s * np.arange(1, self.spec.n_steps + 1)
+        margins = self._tubes.margins(0, times, early) if self.spec.has_human else times * 0.0
         return margins if np.any(margins > 0.0) else None
 
     # -- one cycle --------------------------------------------------------------------
@@ -350,7 +307,7 @@ class TreeMpcPlanner:
         self._last_plan = other._last_plan
         self._pre_branch = other._pre_branch
         self._frozen_p = other._frozen_p
-        self._tube, self._tube_from = other._tube, other._tube_from
+        self._tubes.adopt(other._tubes)
 
     def problem(self, orders: Orders) -> TreeProblem:
         """The tree problem of a combination (built on first use, shared per process)."""
