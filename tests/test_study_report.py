@@ -88,3 +88,51 @@ def test_format_report_lists_every_group() -> None:
     rows = [line for line in text.splitlines() if line.startswith("traffic_light")]
     assert len(rows) == 4
     assert "10.00 ± " in rows[0]  # branch at p_red 0: mean of 0, 10, 20
+
+
+def test_traffic_density_table_by_hand() -> None:
+    """analysis/traffic_density.py: per planner and number of HVs, the cost paired with
+    Branch, the HVs' summed timeLoss paired with IDM, deadline cuts per 100 cycles."""
+    import importlib.util
+
+    from sumo_branch.scenario import REPO_ROOT
+
+    spec = importlib.util.spec_from_file_location(
+        "traffic_density", REPO_ROOT / "analysis" / "traffic_density.py"
+    )
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    rows, trips = [], []
+    for variant in ("branch", "idm"):
+        for n in (1, 2):
+            for seed in range(2):
+                episode = f"d-{variant}-{n}-{seed}"
+                rows.append(
+                    {"episode_id": episode, "study": "hand", "scenario": "merge_dense",
+                     "variant": variant, "planner": variant, "grid_index": n - 1,
+                     "active_humans": n, "seed": seed, "status": "ok",
+                     "closed_loop_cost": 100.0 * n + seed + (7.0 if variant == "idm" else 0.0),
+                     "collision": False, "sumo_collisions": 0, "min_gap_m": 3.0 + seed,
+                     "planning_cycles": 100, "deadline_cuts": 5 * seed, "fallbacks": 0,
+                     "solve_ms_median": 2.0, "solve_ms_p95": 10.0 + seed,
+                     "solve_ms_max": 50.0 + seed}
+                )  # fmt: skip
+                for i in range(n):  # each HV loses 1 s behind Branch, 0.5 s behind IDM
+                    loss = 1.0 if variant == "branch" else 0.5
+                    trips.append({"episode_id": episode, "id": f"hv{i}", "role": "deciding_hv",
+                                  "timeLoss": loss, "duration": 20.0, "arrival": 20.0})  # fmt: skip
+    results = StudyResults(
+        Path("."),
+        {"study": "hand", "grid_keys": ["active_humans"]},
+        normalise_dtypes(pd.DataFrame(rows)),
+        pd.DataFrame(trips),
+    )
+    table = module.density_table(results).set_index(["variant", "n_humans"])
+    two = table.loc[("idm", 2)]
+    assert two["cost"] == pytest.approx(207.5) and two["cost_vs_branch"] == pytest.approx(7.0)
+    branch = table.loc[("branch", 2)]
+    assert branch["hv_time_loss_s"] == pytest.approx(2.0)
+    assert branch["loss_vs_idm"] == pytest.approx(1.0)  # 2 HVs x 0.5 s more
+    assert branch["deadline_cuts_per_100"] == pytest.approx(2.5)  # 5 of 200 cycles
+    assert branch["solve_ms_max"] == 51.0 and branch["unfinished"] == 0
+    assert "| branch | 2 | 2 (0) | 0 / 0 |" in module.markdown(table.reset_index())
