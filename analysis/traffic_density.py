@@ -52,6 +52,11 @@ def density_table(results: StudyResults) -> pd.DataFrame:
                 "episodes": len(group),
                 "failed": len(every) - len(group),
                 "collisions": int(group["collision"].astype(bool).sum()),
+                # of them: the AV within d_safe / the zone of an HV, two HVs overlapping
+                "av_collisions": int((pd.to_numeric(group["min_gap_m"]) < 0.0).sum()),
+                "hv_collisions": int(
+                    (pd.to_numeric(group.get("min_hv_gap_m", pd.Series(dtype=float))) < 0.0).sum()
+                ),
                 "sumo_collisions": int(_sum(group, "sumo_collisions")),
                 "min_gap_m": float(group["min_gap_m"].min()) if len(group) else math.nan,
                 "cost": c_mean,
@@ -103,7 +108,7 @@ def _pm(mean: float, half: float, digits: int = 1) -> str:
 def markdown(table: pd.DataFrame) -> str:
     """The table as Markdown."""
     head = (
-        "| planner | HVs | n (failed) | collisions (ours / SUMO) | min gap [m] | cost | "
+        "| planner | HVs | n (failed) | collisions: AV-HV / HV-HV / SUMO's | min gap [m] | cost | "
         "vs branch | solve median / p95 / max [ms] | cuts / fallbacks per 100 cycles | "
         "HVs' timeLoss [s] | vs idm |\n"
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
@@ -127,7 +132,8 @@ def markdown(table: pd.DataFrame) -> str:
         )
         lines.append(
             f"| {r['variant']} | {r['n_humans']} | {r['episodes']} ({r['failed']}) | "
-            f"{r['collisions']} / {r['sumo_collisions']} | {r['min_gap_m']:.2f} | "
+            f"{r['av_collisions']} / {r['hv_collisions']} / {r['sumo_collisions']} | "
+            f"{r['min_gap_m']:.2f} | "
             f"{r['cost']:.1f} ± {r['cost_ci95']:.1f} | {vs_branch} | {solve} | "
             f"{r['deadline_cuts_per_100']:.1f} / {r['fallbacks_per_100']:.1f} | "
             f"{r['hv_time_loss_s']:.2f} | {vs_idm} |"
@@ -149,6 +155,7 @@ def figure(table: pd.DataFrame, path: Path) -> list[Path]:
         (axes[1, 0], "deadline_cuts_per_100", None, "deadline cuts per 100 cycles", False),
         (axes[1, 1], "hv_time_loss_s", "hv_time_loss_ci95", "HVs' summed timeLoss [s]", False),
     ]
+    colors = {v: f"C{i}" for i, v in enumerate(dict.fromkeys(table["variant"]))}
     for ax, column, ci, label, log in panels:
         for variant, group in table.groupby("variant", sort=False):
             if column.startswith(("solve", "deadline")) and variant == "idm":
@@ -156,7 +163,7 @@ def figure(table: pd.DataFrame, path: Path) -> list[Path]:
             x = group["n_humans"].to_numpy()
             y = group[column].to_numpy(dtype=float)
             err = None if ci is None else np.nan_to_num(group[ci].to_numpy(dtype=float))
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=variant)
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=variant, color=colors[variant])
         ax.set_ylabel(label)
         if log:
             ax.set_yscale("log")
@@ -166,10 +173,10 @@ def figure(table: pd.DataFrame, path: Path) -> list[Path]:
     for ax in axes[1]:
         ax.set_xlabel("deciding HVs in the stream")
     axes[0, 0].legend(fontsize=8)
-    collisions = int(table["collisions"].sum()) + int(table["sumo_collisions"].sum())
     fig.suptitle(
         f"traffic_density: merging into 1-6 deciding HVs, {int(table['episodes'].sum())} "
-        f"episodes, {collisions} collisions"
+        f"episodes; AV-HV collisions {int(table['av_collisions'].sum())}, episodes with "
+        f"an HV-HV collision {int(table['hv_collisions'].sum())}"
     )
     fig.tight_layout()
     written = []

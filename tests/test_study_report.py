@@ -113,6 +113,7 @@ def test_traffic_density_table_by_hand() -> None:
                      "active_humans": n, "seed": seed, "status": "ok",
                      "closed_loop_cost": 100.0 * n + seed + (7.0 if variant == "idm" else 0.0),
                      "collision": False, "sumo_collisions": 0, "min_gap_m": 3.0 + seed,
+                     "min_hv_gap_m": 2.0,
                      "planning_cycles": 100, "deadline_cuts": 5 * seed, "fallbacks": 0,
                      "solve_ms_median": 2.0, "solve_ms_p95": 10.0 + seed,
                      "solve_ms_max": 50.0 + seed}
@@ -135,4 +136,4 @@ def test_traffic_density_table_by_hand() -> None:
     assert branch["loss_vs_idm"] == pytest.approx(1.0)  # 2 HVs x 0.5 s more
     assert branch["deadline_cuts_per_100"] == pytest.approx(2.5)  # 5 of 200 cycles
     assert branch["solve_ms_max"] == 51.0 and branch["unfinished"] == 0
-    assert "| branch | 2 | 2 (0) | 0 / 0 |" in module.markdown(table.reset_index())
+    assert "| branch | 2 | 2 (0) | 0 / 0 / 0 |" in module.markdown(table.reset_index())
