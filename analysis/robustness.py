@@ -192,14 +192,9 @@ def figure(table: pd.DataFrame, path: Path, scenario: str) -> list[Path]:
     )
     ax.legend()
     fig.tight_layout()
-    written = []
-    for suffix in (".png", ".pdf"):
-        out = path.with_suffix(suffix)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=130)
-        written.append(out)
-    plt.close(fig)
-    return written
+    from sumo_branch.figures import save_figure
+
+    return save_figure(fig, path.with_suffix(".png"))
 
 
 def _margin_m(results: object) -> float:

@@ -179,14 +179,9 @@ def figure(table: pd.DataFrame, path: Path) -> list[Path]:
         f"an HV-HV collision {int(table['hv_collisions'].sum())}"
     )
     fig.tight_layout()
-    written = []
-    for suffix in (".png", ".pdf"):
-        out = path.with_suffix(suffix)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=150)
-        written.append(out)
-    plt.close(fig)
-    return written
+    from sumo_branch.figures import save_figure
+
+    return save_figure(fig, path.with_suffix(".png"))
 
 
 def main() -> None:
