@@ -186,6 +186,7 @@ class TreeMpcPlanner:
         self._ipopt_failed: set[Orders] = set()
         self._last_plan: Plan | None = None
         self._pre_branch: Observation | None = None
+        self._frozen_p: np.ndarray | None = None
         # the crossing's tube against an HV that departs from the belief
         self._tubes = ObservedTubes(scenario)
         #: The cycle's time budget [ms] (``planner.deadline_ms``; ``inf``: exhaustive).
