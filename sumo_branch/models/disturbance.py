@@ -108,6 +108,7 @@ class DeviationTube:
         self.kappa = kappa
         self.step_s = step_s
         self.cap_s = cap_s
+        self.window = window
         self._residuals: deque[float] = deque(maxlen=window)
         self._steps_per_period = 1
 
@@ -160,7 +161,7 @@ class DeviationTube:
             return 0.0
         side = [r if early else -r for r in self._residuals]
         side = [r for r in side if r > 0.0]
-        if len(side) < max(2, self._residuals.maxlen // 4 if self._residuals.maxlen else 2):
+        if len(side) < max(2, self.window // 4):
             return 0.0
         median = float(np.median(np.asarray(side)))
         return median / _MEDIAN_ABS_NORMAL / (self.step_s * math.sqrt(self._steps_per_period))

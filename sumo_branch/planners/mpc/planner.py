@@ -247,7 +247,7 @@ class TreeMpcPlanner:
         """The tube of this cycle's steps [m] against an HV ahead of (``early``) or
         behind its prediction (``None``: none)."""
         times = self.dt_s * np.arange(1, self.spec.n_steps + 1)
-        margins = self._tubes.margins(0, times, early) if self.spec.has_human else times * 0.0
+        margins = self._tubes.margins(0, times, early)  # zeros without an HV (inactive)
         return margins if np.any(margins > 0.0) else None
 
     # -- one cycle --------------------------------------------------------------------

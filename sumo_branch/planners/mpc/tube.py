@@ -39,7 +39,6 @@ class ObservedTubes:
         settings = scenario.settings.planner.tube
         kind = scenario.conflict_kind
         self.scenario = scenario
-        self.kind = kind
         self.active = (
             settings.kappa > 0.0
             and bool(scenario.humans)
@@ -51,6 +50,12 @@ class ObservedTubes:
             DeviationTube(settings.kappa, step_s, settings.cap_s, settings.window)
             for _ in scenario.humans
         ]
+        # per HV: the policies it may drive over a period, and the believed driver
+        self._candidates = [
+            [h.policy_before, *h.policies, *filter(None, [kind.resumed_policy(h.decision)])]
+            for h in scenario.humans
+        ]
+        self._params = [h.settings.driver.params() for h in scenario.humans]
         self._previous: Observation | None = None
 
     def observe(self, observation: Observation) -> None:
@@ -66,20 +71,16 @@ class ObservedTubes:
         if period <= 0.0 or len(then) != len(now):
             return
         positions = [None if seen.state is None else seen.state.xi_m for seen in then]
-        for i, (human, old, new) in enumerate(zip(self.scenario.humans, then, now, strict=False)):
+        for i, (old, new) in enumerate(zip(then, now, strict=False)):
             tube = self.tubes[i]
             if new.state is None or new.vehicle_id != old.vehicle_id:
                 tube.reset()
                 continue
             if old.state is None or index_ahead(self.scenario.humans, i, positions) is not None:
                 continue
-            candidates = [human.policy_before, *human.policies]
-            resumed = self.kind.resumed_policy(human.decision)
-            if resumed is not None:
-                candidates.append(resumed)
             tube.observe(
-                candidates,
-                human.settings.driver.params(),
+                self._candidates[i],
+                self._params[i],
                 (old.state.xi_m, old.state.v_mps, old.ego_xi_m, before.ego.v_mps),
                 observation.ego_u_prev_mps2,
                 new.state.v_mps,
