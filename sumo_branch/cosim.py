@@ -32,6 +32,7 @@ from .scenario import HumanVehicle, Scenario, index_ahead
 from .sumo.geometry import route_path
 from .sumo.routes import EGO_ID, ControlledVehicle, write_route_file
 from .sumo.session import SumoRun, SumoSession
+from .traffic_places import TrafficPlaces
 
 
 @dataclass
@@ -71,6 +72,8 @@ def _controlled_vehicles(scenario: Scenario) -> list[ControlledVehicle]:
         )
     ]
     for human in scenario.simulated.humans:
+        if human.settings.from_sumo_traffic:
+            continue  # SUMO's traffic fills this place (traffic_places)
         vehicles.append(
             ControlledVehicle(
                 human.vehicle_id,
@@ -333,6 +336,8 @@ class _Loop:
             for h in world.humans
         ]
         self.sumo_driven = [h.settings.sumo_driven for h in world.humans]
+        # places SUMO's traffic fills (from_traffic): agents and responses per vehicle
+        self.places = TrafficPlaces(world, seed, self.dt)
         # when a SUMO-driven HV passed the belief's s_br [s] (no agent decides for it)
         self._passed_s_br: list[float | None] = [None] * len(world.humans)
         self.human_agent = self.agents[0] if self.agents else None
@@ -361,7 +366,9 @@ class _Loop:
     # -- the loop ---------------------------------------------------------------------
     def run(self, sim: SumoSession, duration_s: float) -> None:
         sim.step()  # inserts the vehicles (departing at 0 s)
-        controlled = [EGO_ID] + [human.vehicle_id for human in self.humans]
+        controlled = [EGO_ID] + [
+            human.vehicle_id for human in self.humans if human.index not in self.places
+        ]
         present = set(sim.vehicle_ids())
         sumo_driven = {
             h.vehicle_id for h, by in zip(self.humans, self.sumo_driven, strict=True) if by
@@ -388,6 +395,8 @@ class _Loop:
             s_a = ego_depart + ego_state[0]
             xi_a = s_a - self.scenario.ego_conflict.s_conflict_m
             v_a = ego_state[1]
+            if self.places.places:
+                self._fill_places(sim, t, s_a)
             states = [self._human_state(sim, human) for human in self.humans]
             red = None
             if self.light is not None:
@@ -431,7 +440,7 @@ class _Loop:
             sim.set_speed(EGO_ID, v_a + u_applied * self.dt)
             for human, state, u_h in zip(self.humans, states, inputs, strict=True):
                 if state is not None and u_h is not None:
-                    sim.set_speed(human.vehicle_id, state[1] + u_h * self.dt)
+                    sim.set_speed(self._vehicle_id(human), state[1] + u_h * self.dt)
             u_prev = u_applied
             sim.step()
             self.sumo_collisions.update(sim.colliding_vehicles())
@@ -453,7 +462,11 @@ class _Loop:
     def finish_trips(self, sim: SumoSession, window_s: float, cap_s: float) -> None:
         """After the window: every vehicle to SUMO's driver models until all have
         arrived, at most ``cap_s`` [s]; the light keeps the world's schedule."""
-        for vehicle_id in (EGO_ID, *(human.vehicle_id for human in self.humans)):
+        self.places.release_all(sim, sim.time_s)
+        for vehicle_id in (
+            EGO_ID,
+            *(h.vehicle_id for h in self.humans if h.index not in self.places),
+        ):
             sim.release(vehicle_id)
         t = sim.time_s
         end_s = window_s + cap_s
@@ -472,9 +485,27 @@ class _Loop:
         self.trips_unfinished = sim.expected_vehicles()
         self.trips_end_s = t
 
-    @staticmethod
-    def _human_state(sim: SumoSession, human: HumanVehicle) -> tuple[float, float] | None:
-        """The HV's ``(xi [m], v [m/s])`` relative to its conflict point (``None``: gone)."""
+    def _fill_places(self, sim: SumoSession, t: float, ego_s_m: float) -> None:
+        """Hand the free places to traffic vehicles (:mod:`.traffic_places`); a place's
+        agent and response are its current vehicle's."""
+        self.places.update(sim, t, ego_s_m)
+        for index in self.places.places:
+            occupant = self.places.occupant(index)
+            if occupant is not None:
+                self.agents[index] = occupant.agent
+                self.responses[index] = occupant.response
+
+    def _vehicle_id(self, human: HumanVehicle) -> str:
+        """The SUMO id of the vehicle in HV ``human``'s place (its own, or the traffic's)."""
+        if human.index in self.places:
+            return self.places.vehicle_id(human.index)
+        return human.vehicle_id
+
+    def _human_state(self, sim: SumoSession, human: HumanVehicle) -> tuple[float, float] | None:
+        """The HV's ``(xi [m], v [m/s])`` relative to its conflict point (``None``: gone,
+        or a free place)."""
+        if human.index in self.places:
+            return self.places.state(sim, human.index)
         odometer = sim.odometer(human.vehicle_id)
         if odometer is None:
             return None
@@ -557,7 +588,7 @@ class _Loop:
             t_branch = self._passed_s_br[human.index]
             branched, branch, oracle = t_branch is not None, None, None
         return HumanObservation(
-            vehicle_id=human.vehicle_id,
+            vehicle_id=self._vehicle_id(human),
             state=None if state is None else VehicleState(state[0], state[1]),
             ego_xi_m=s_a - human.ego_conflict.s_conflict_m,
             branched=branched,
@@ -579,19 +610,23 @@ class _Loop:
             self.safety_overrides += 1
         inference = plan.info.get("inference")
         if inference:
-            self._account_inference(t, inference)
+            self._account_inference(t, inference, observation)
         if self.on_plan is not None:
             self.on_plan(observation, plan)
 
-    def _account_inference(self, t: float, inference: Mapping[str, Any]) -> None:
+    def _account_inference(
+        self, t: float, inference: Mapping[str, Any], observation: Observation
+    ) -> None:
         """When mode inference first knew each HV's policy, and every cycle it was wrong."""
-        for i, human in enumerate(self.humans):
-            known = inference.get(human.vehicle_id, {}).get("known")
+        for i, seen in enumerate(observation.humans):
+            if seen.state is None:
+                continue
+            known = inference.get(seen.vehicle_id, {}).get("known")
             if known is None:
                 continue
             truth = self._truth(i)
-            if human.vehicle_id not in self.inferred:
-                self.inferred[human.vehicle_id] = (t, known)
+            if seen.vehicle_id not in self.inferred:
+                self.inferred[seen.vehicle_id] = (t, known)
             if truth is not None and known != truth:
                 self.wrong_cycles += 1
 
@@ -609,18 +644,23 @@ class _Loop:
         per_hv: dict[str, Any] = {}
         delays: list[float] = []
         wrong = 0
-        for i, human in enumerate(self.humans):
-            first = self.inferred.get(human.vehicle_id)
-            event = self.agents[i].event
-            t_branch = event.t_s if event is not None else self._passed_s_br[i]
+        deciders = [  # (id, agent, when SUMO's driver passed s_br, SUMO drives it)
+            (h.vehicle_id, self.agents[i], self._passed_s_br[i], self.sumo_driven[i])
+            for i, h in enumerate(self.humans)
+            if i not in self.places
+        ] + [(s.vehicle_id, s.agent, None, False) for s in self.places.served()]
+        for vehicle_id, agent, passed_s_br, by_sumo in deciders:
+            first = self.inferred.get(vehicle_id)
+            event = agent.event
+            t_branch = event.t_s if event is not None else passed_s_br
             delay = None
             if first is not None and t_branch is not None:
                 delay = round(first[0] - t_branch, 6)
                 delays.append(delay)
-            truth = self._truth(i)
+            truth = None if event is None or by_sumo else event.policy
             first_wrong = first is not None and truth is not None and first[1] != truth
             wrong += int(first_wrong)
-            per_hv[human.vehicle_id] = {
+            per_hv[vehicle_id] = {
                 "t_decide_s": delay,
                 "decided": None if first is None else first[1],
                 "truth": truth,
@@ -676,13 +716,19 @@ class _Loop:
                 row[f"{prefix}_v_mps"] = math.nan if state is None else state[1]
                 row[f"{prefix}_u_mps2"] = math.nan if u_h is None else u_h
                 row[f"{prefix}_policy"] = self._policy_name(i)
+                if i in self.places:
+                    occupant = self.places.occupant(i)
+                    row[f"{prefix}_vehicle"] = "" if occupant is None else occupant.vehicle_id
             for i, gap in enumerate(gaps):
                 row[f"gap_{self.humans[i].vehicle_id}_m"] = math.nan if gap is None else gap
             row["hv_gap_m"] = self._hv_gap(states)
         self.records.append(row)
 
     def _policy_name(self, i: int) -> str:
-        """HV ``i``'s current policy (``sumo``: SUMO's driver model drives it)."""
+        """HV ``i``'s current policy (``sumo``: SUMO's driver model drives it; empty: a
+        free place)."""
+        if i in self.places and self.places.occupant(i) is None:
+            return ""
         return SUMO_DRIVEN if self.sumo_driven[i] else self.agents[i].policy.name
 
     def _gap(
@@ -735,10 +781,24 @@ class _Loop:
             several = {
                 # per HV id: its decision (``None``: it did not reach its s_br)
                 "hv_decisions": {
-                    h.vehicle_id: None if a.event is None else a.event.policy
-                    for h, a in zip(self.humans, self.agents, strict=True)
+                    **{
+                        h.vehicle_id: None if a.event is None else a.event.policy
+                        for h, a in zip(self.humans, self.agents, strict=True)
+                        if h.index not in self.places
+                    },
+                    **{
+                        s.vehicle_id: None if s.agent.event is None else s.agent.event.policy
+                        for s in self.places.served()
+                    },
                 },
                 "min_hv_gap_m": min_hv_gap,
+            }
+        if self.places.places:
+            several["traffic"] = {
+                # every vehicle a from_traffic place held: its place, when, its decision
+                "served": {s.vehicle_id: s.to_dict() for s in self.places.served()},
+                # most vehicles at once in a place's area that no place held
+                "unplanned_max": self.places.unplanned_max,
             }
         return {
             "scenario": self.scenario.name,
@@ -775,7 +835,9 @@ class _Loop:
                 **{
                     h.vehicle_id: "sumo_hv" if by else "deciding_hv"
                     for h, by in zip(self.humans, self.sumo_driven, strict=True)
+                    if h.index not in self.places
                 },
+                **{s.vehicle_id: "deciding_hv" for s in self.places.served()},
             },
             "trips_unfinished": self.trips_unfinished,
             "trip_collisions": sorted(self.trip_collisions),

@@ -15,6 +15,7 @@ the field and the reason, e.g.::
 
 from __future__ import annotations
 
+import fnmatch
 import itertools
 import math
 from collections.abc import Mapping, Sequence
@@ -144,6 +145,47 @@ class SumoDriverSettings(_Settings):
     speed_factor: PositiveFloat = 1.0
 
 
+class TrafficSource(_Settings):
+    """Where an HV comes from SUMO's own traffic (``from_traffic`` of a ``[[humans]]``
+    entry): the entry is a *place* in the tree that vehicles of the route files fill.
+
+    A vehicle of the ``[sumo] additional_routes`` (a flow, a trip, a vehicle) that drives
+    the entry's route and matches ``vtype`` and ``id_pattern`` becomes this HV once it is
+    within ``area_m`` of its conflict zone along that route, not yet in it, while the AV
+    is at most ``ego_within_m`` before the zone on its own route (and has not passed it),
+    and the place is free (the nearest such vehicle first); from then on its policy
+    drives it, with its decision drawn at its ``s_br`` like any HV's (at once if taken
+    past it). It goes back to SUMO's driver model ``release_after_m`` past the end of its
+    conflict zone, and the place is free again. Farther from the AV, SUMO drives it.
+
+    Attributes:
+        vtype: the candidates' SUMO vType id (``None``: any).
+        id_pattern: shell pattern on the candidates' ids, e.g. ``"north.*"`` (``None``: any).
+        area_m: a candidate is taken at most this far before its conflict zone [m].
+        ego_within_m: the place takes vehicles while the AV is at most this far before
+            the zone along its route [m].
+        release_after_m: back to SUMO this far past its conflict zone's end [m].
+    """
+
+    vtype: str | None = Field(default=None, min_length=1)
+    id_pattern: str | None = Field(default=None, min_length=1)
+    area_m: PositiveFloat = 100.0
+    ego_within_m: PositiveFloat = 150.0
+    release_after_m: NonNegativeFloat = 10.0
+
+    @model_validator(mode="after")
+    def _names_its_vehicles(self) -> TrafficSource:
+        if self.vtype is None and self.id_pattern is None:
+            raise ValueError("from_traffic needs vtype or id_pattern (which vehicles)")
+        return self
+
+    def matches(self, vehicle_id: str, vtype: str) -> bool:
+        """Whether a vehicle of this id and vType may fill the place."""
+        if self.vtype is not None and vtype != self.vtype:
+            return False
+        return self.id_pattern is None or fnmatch.fnmatchcase(vehicle_id, self.id_pattern)
+
+
 class HumanSettings(_Settings):
     """One interacting human-driven vehicle (HV): ``[human]``, or an entry of ``[[humans]]``.
 
@@ -165,6 +207,8 @@ class HumanSettings(_Settings):
             the simulated HV's acceleration each step [m/s^2].
         sumo: ``[world]`` only: SUMO's driver model drives the simulated HV instead of its
             policy (``"human.driver" = "sumo"`` is short for the defaults).
+        from_traffic: the HV is taken from SUMO's traffic (:class:`TrafficSource`): no
+            departure of its own (``depart_pos_m`` / ``depart_speed_mps`` are not used).
     """
 
     id: str | None = Field(default=None, min_length=1)
@@ -179,6 +223,20 @@ class HumanSettings(_Settings):
     reaction_delay_s: NonNegativeFloat = 0.0
     accel_noise_mps2: NonNegativeFloat = 0.0
     sumo: SumoDriverSettings | None = None
+    from_traffic: TrafficSource | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_departure_from_traffic(cls, data: Any) -> Any:
+        """An HV from the traffic departs with its flow: no departure to give."""
+        if isinstance(data, Mapping) and data.get("from_traffic") is not None:
+            data = {"depart_pos_m": 0.0, "depart_speed_mps": 0.0, **data}
+        return data
+
+    @property
+    def from_sumo_traffic(self) -> bool:
+        """SUMO's traffic fills this HV's place (``from_traffic``)."""
+        return self.from_traffic is not None
 
     @property
     def sumo_driven(self) -> bool:
@@ -196,6 +254,7 @@ __all__ = [
     "ScenarioError",
     "ScenarioFile",
     "TrafficLightDecision",
+    "TrafficSource",
     "load_scenario",
 ]
 
@@ -1049,8 +1108,11 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
     _check_departure(path, "ego", settings.ego.depart_pos_m, ego_conflict)
     _check_route_length(path, settings, ego_conflict)
     for human in humans:
-        _check_departure(path, human.field, human.settings.depart_pos_m, human.conflict)
         _check_departure(path, "ego", settings.ego.depart_pos_m, human.ego_conflict)
+        if human.settings.from_sumo_traffic:
+            _check_traffic_place(path, human)
+            continue
+        _check_departure(path, human.field, human.settings.depart_pos_m, human.conflict)
         if not human.settings.depart_pos_m < human.settings.s_br_m < human.conflict.s_conflict_m:
             raise ScenarioError(
                 path,
@@ -1060,6 +1122,7 @@ def _with_network(path: Path, settings: ScenarioFile) -> Scenario:
                 f"{human.conflict.s_conflict_m:.1f} m",
             )
     _check_lanes_shared(path, humans)
+    _check_traffic_sources(path, settings, kind, humans)
     settings = kind.check(path, settings, ego_conflict)
     return Scenario(
         file=path,
@@ -1113,8 +1176,57 @@ def _human_vehicle(
     )
 
 
+def _check_traffic_place(path: Path, human: HumanVehicle) -> None:
+    """An HV from the traffic decides inside the area it is taken in, before its conflict."""
+    source = human.settings.from_traffic
+    assert source is not None
+    taken_at = human.conflict.s_conflict_m - source.area_m
+    if not taken_at <= human.settings.s_br_m < human.conflict.s_conflict_m:
+        raise ScenarioError(
+            path,
+            f"{human.field}.s_br_m",
+            f"{human.settings.s_br_m:g} m must lie inside the area it is taken in "
+            f"(from {max(0.0, taken_at):.1f} m, from_traffic.area_m before the conflict point) "
+            f"and before the conflict point at {human.conflict.s_conflict_m:.1f} m",
+        )
+
+
+def _check_traffic_sources(
+    path: Path, settings: ScenarioFile, kind: ConflictKind, humans: Sequence[HumanVehicle]
+) -> None:
+    """Places filled from SUMO's traffic need route files to come from, and a crossing:
+    the joint tree keeps the order of HVs on the AV's lane by their departure order,
+    which vehicles that come and go would break."""
+    places = [h for h in humans if h.settings.from_sumo_traffic]
+    if not places:
+        return
+    if not settings.sumo.additional_routes:
+        raise ScenarioError(
+            path,
+            f"{places[0].field}.from_traffic",
+            "the vehicles come from SUMO's route files: give them in [sumo] additional_routes",
+        )
+    if kind.shares_lane_after:
+        raise ScenarioError(
+            path,
+            f"{places[0].field}.from_traffic",
+            f"HVs from the traffic are supported at crossings, not with a '{kind.name}' "
+            "decision (an HV on the AV's lane keeps its departure order in the tree)",
+        )
+    for place in places:
+        for other in humans:
+            if other.lane_key == place.lane_key and not other.settings.from_sumo_traffic:
+                raise ScenarioError(
+                    path,
+                    f"{place.field}.route",
+                    f"{other.field} departs on the same route: an approach's HVs either all "
+                    "come from the traffic or none does",
+                )
+
+
 def _check_lanes_shared(path: Path, humans: Sequence[HumanVehicle]) -> None:
     """HVs on one lane do not overlap at their departure (the later entry is named)."""
+    humans = [h for h in humans if not h.settings.from_sumo_traffic]
     for j, later in enumerate(humans):
         for earlier in humans[:j]:
             if earlier.lane_key != later.lane_key:

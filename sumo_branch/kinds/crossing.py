@@ -31,6 +31,12 @@ class CrossingDecision(Settings):
     Attributes:
         v_cross_mps: reference speed of the ``cross`` policy (keeps its speed) [m/s].
         stop_margin_m: the ``stop`` policy halts this far before the conflict zone [m].
+        stop_standstill_m: the ``stop`` policy's floor of the distance left [m]
+            (:func:`~sumo_branch.models.humans.stopping`): its constant-deceleration law
+            overshoots its line in discrete time, then creeps on, ever slower, at about
+            ``v^2 / (2 * floor)`` of braking; with the default 0.5 m a stopped HV creeps
+            into the zone within about 20 s, with 0.1 m it is still 0.8 m before it after
+            60 s (a scenario where HVs wait long, ``traffic_flows``).
         a_per_s, b_per_s, w, accel_max_mps2, decel_max_mps2, v_limit_mps, v_eps_mps:
             parameters of the decision model (:class:`DecisionParams`; assumptions, see
             the README).
@@ -43,6 +49,7 @@ class CrossingDecision(Settings):
     kind: Literal["crossing"]
     v_cross_mps: PositiveFloat
     stop_margin_m: NonNegativeFloat = 2.0
+    stop_standstill_m: PositiveFloat = 0.5
     a_per_s: float = DecisionParams.a_per_s
     b_per_s: float = DecisionParams.b_per_s
     w: Probability = DecisionParams.w
@@ -136,7 +143,12 @@ class CrossingKind(ConflictKind):
         """``cross`` (keep the crossing speed) and ``stop`` (before the zone)."""
         return (
             HumanPolicy("cross", PolicyKind.TRACK, v_ref_mps=decision.v_cross_mps),
-            HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=-decision.stop_margin_m),
+            HumanPolicy(
+                "stop",
+                PolicyKind.STOP,
+                xi_stop_m=-decision.stop_margin_m,
+                standstill_m=decision.stop_standstill_m,
+            ),
         )
 
     def rule(self, geometry: PairGeometry, order: str, branch: str | None) -> YieldRule:

@@ -80,12 +80,15 @@ class HumanPolicy:
         kind: how the acceleration is computed.
         v_ref_mps: reference speed [m/s] (``track`` and ``follow``).
         xi_stop_m: stop position relative to the conflict point [m] (``stop``; < 0).
+        standstill_m: ``stop``: the floor of the distance left in :func:`stopping` [m]
+            (the smaller, the less the HV creeps past its line once stopped).
     """
 
     name: str
     kind: PolicyKind
     v_ref_mps: float = 0.0
     xi_stop_m: float = 0.0
+    standstill_m: float = 0.5
 
 
 def av_leads(xi_h_m: Scalar, xi_a_m: Scalar) -> Any:
@@ -178,7 +181,7 @@ def policy_acceleration(
         Bounded acceleration [m/s^2].
     """
     if policy.kind is PolicyKind.STOP:
-        raw = stopping(xi_h_m, v_h_mps, policy.xi_stop_m)
+        raw = stopping(xi_h_m, v_h_mps, policy.xi_stop_m, policy.standstill_m)
     elif policy.kind is PolicyKind.FOLLOW and (is_symbolic(av_ahead) or av_ahead):
         free = velocity_tracking(v_h_mps, policy.v_ref_mps, params)
         following = vehicle_following(v_h_mps, policy.v_ref_mps, xi_a_m - xi_h_m, v_a_mps, params)

@@ -65,6 +65,7 @@ class InferringPlanner(PlannerWrapper):
         "_posteriors",
         "_pre_branch",
         "_previous",
+        "_vehicles",
     }
 
     def __init__(self, inner: Planner, scenario: Scenario, only: set[int] | None = None) -> None:
@@ -77,6 +78,8 @@ class InferringPlanner(PlannerWrapper):
         self._posteriors: dict[int, ModePosterior] = {}
         self._pre_branch: dict[int, tuple[float, float, float, float]] = {}
         self._previous: Observation | None = None
+        # the vehicle each HV's posterior is about (a place of the traffic changes it)
+        self._vehicles: dict[int, str] = {}
 
     def plan(self, observation: Observation) -> Plan:
         """Plan on ``observation`` with the labels replaced by the inferred ones."""
@@ -115,6 +118,10 @@ class InferringPlanner(PlannerWrapper):
     def _infer(
         self, i: int, human: HumanVehicle, seen: HumanObservation, observation: Observation
     ) -> HumanObservation:
+        if self._vehicles.get(i) != seen.vehicle_id:  # another vehicle: start afresh
+            self._vehicles[i] = seen.vehicle_id
+            self._posteriors.pop(i, None)
+            self._pre_branch.pop(i, None)
         if seen.state is None:
             self._posteriors.pop(i, None)
             return replace(seen, branch=None, posterior=None)
@@ -167,6 +174,8 @@ class InferringPlanner(PlannerWrapper):
             return
         before, now = previous.humans[i], observed_humans(observation)[i]
         if before.state is None or now.state is None or not before.branched:
+            return
+        if before.vehicle_id != now.vehicle_id:
             return
         dt = observation.t_s - previous.t_s
         if dt <= 0.0:

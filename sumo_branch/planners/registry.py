@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from .base import Planner
+from .clusters import ClusteredPlanner, clusters
 from .idm import IdmPlanner
 from .inferring import InferringPlanner
 from .mpc.joint_planner import JointTreeMpcPlanner
@@ -70,6 +71,9 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
     if name not in _REGISTRY:
         known = ", ".join(sorted(_REGISTRY))
         raise KeyError(f"unknown planner '{name}' (known: {known})")
+    if any(h.settings.from_sumo_traffic for h in scenario.humans) and len(clusters(scenario)) > 1:
+        # places of SUMO's traffic at junctions far apart: one planner per junction's
+        return ClusteredPlanner(scenario, lambda part: make_planner(name, part))  # type: ignore[return-value]
     planner = _REGISTRY[name](scenario)
     settings = scenario.settings.planner
     labelless = {h.index for h in scenario.simulated.humans if h.settings.sumo_driven}

@@ -6,7 +6,8 @@ one configuration it is built from:
 - ``<name>.netccfg``: netconvert, from plain XML (``merge``, ``intersection``,
   ``traffic_light``: ``<name>.nod.xml``, ``.edg.xml``, ``.con.xml``, ``.tll.xml``) or from
   an OpenStreetMap file (``osm``: ``osm.osm.xml``, written by hand);
-- ``<name>.netgcfg``: netgenerate (``grid``: a generated grid, no other source).
+- ``<name>.netgcfg``: netgenerate (``grid``, ``grid_flows``: generated grids, no other
+  source).
 
 Usage::
 
@@ -52,6 +53,7 @@ NETWORK_NAMES: tuple[str, ...] = (
     "intersection_two_way",
     "traffic_light",
     "grid",
+    "grid_flows",
     "osm",
 )
 

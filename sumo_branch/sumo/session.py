@@ -240,6 +240,25 @@ class SumoSession:
             vehicle.setSpeed(vehicle_id, -1.0)
             vehicle.setSpeedMode(vehicle_id, SPEED_MODE_DEFAULT)
 
+    def vehicle_type(self, vehicle_id: str) -> str:
+        """A vehicle's vType id."""
+        return str(self.api.vehicle.getTypeID(vehicle_id))
+
+    def vehicle_place(self, vehicle_id: str) -> tuple[str, int, float]:
+        """Where a vehicle is: ``(edge id, lane index, position on the lane [m])``; the
+        edge id starts with ``:`` inside a junction."""
+        vehicle = self.api.vehicle
+        return (
+            str(vehicle.getRoadID(vehicle_id)),
+            int(vehicle.getLaneIndex(vehicle_id)),
+            float(vehicle.getLanePosition(vehicle_id)),
+        )
+
+    def vehicle_route(self, vehicle_id: str) -> tuple[tuple[str, ...], int]:
+        """A vehicle's route edges and the index of the edge it is on."""
+        vehicle = self.api.vehicle
+        return tuple(vehicle.getRoute(vehicle_id)), int(vehicle.getRouteIndex(vehicle_id))
+
     def expected_vehicles(self) -> int:
         """Vehicles in the network or still to depart (SUMO's minimum expected number)."""
         return int(self.api.simulation.getMinExpectedNumber())

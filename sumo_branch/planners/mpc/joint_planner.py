@@ -42,7 +42,7 @@ from ...joint_tree import HumanModes, JointTree
 from ...kinds.safety import AHEAD, BEHIND
 from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
 from ...models.vehicle import step
-from ...scenario import HumanVehicle, Scenario
+from ...scenario import HumanVehicle, Scenario, index_ahead
 from ...tree import branching_step, observation_steps, predict_before, steps_left
 from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, Plan, Trajectory
 from .deadline import Budget
@@ -140,7 +140,8 @@ class JointTreeMpcPlanner:
         self._last_plan: Plan | None = None
         self._last_solved: Plan | None = None  # the last plan that is not a fallback
         self._last_options: dict[tuple[str, ...], Option] = {}
-        self._frozen: dict[int, np.ndarray] = {}
+        # per HV: the crossing probabilities frozen at its branching, and whose they are
+        self._frozen: dict[int, tuple[str, np.ndarray]] = {}
         self._solve_ms: dict[int, float] = {}
         # the last measured time of the whole tree's rollouts (_cycle) [ms]
         self._rollout_ms = 0.0
@@ -242,6 +243,7 @@ class JointTreeMpcPlanner:
             # end it one QP early, so the cycle ends within the budget (plus the rest)
             qp_s = self._qp_ms.get(tree.n_columns, 0.0) * 1e-3
             set_wall_deadline(budget.wall_time_s() - qp_s)
+        free_cost: float | None = None  # the free road's optimum: no combination is lower
         for options in self._candidates(cycle):
             if best is not None and not budget.fits(self._expected_ms(tree.n_columns)):
                 return best, tried, True
@@ -251,6 +253,11 @@ class JointTreeMpcPlanner:
             tried.append(self._record(tree, solved))
             if solved.result.success and (best is None or solved.cost < best.cost - 1e-9):
                 best = solved
+                if not self.reacting and len(cycle.allowed) > 1:
+                    if free_cost is None:
+                        free_cost = self._free_road_cost(cycle, best)
+                    if best.cost <= free_cost + 1e-6 * max(1.0, abs(free_cost)):
+                        return best, tried, False  # the HVs cost nothing: optimal
         if best is None and tried and budget.fits():
             # no SQP try solved: Ipopt (robust from any guess, slower) on the first
             first = tuple(tuple(o) for o in tried[0]["options"])
@@ -260,6 +267,16 @@ class JointTreeMpcPlanner:
                 best = solved
             return best, tried, is_stopped(solved.result)
         return best, tried, False
+
+    def _free_road_cost(self, cycle: _Cycle, best: _Solved) -> float:
+        """The tree's optimum with every HV's rows off (a crossing's: the AV's dynamics,
+        bounds and cost only, a convex QP), warm-started from ``best``: a lower bound on
+        every combination's cost (``-inf`` if it does not solve)."""
+        values = self._option_values(cycle, best.options)
+        values["fixed_on"] = np.zeros_like(values["fixed_on"])
+        p = cycle.problem.pack({**cycle.base, **values})
+        result = cycle.problem.solve(p, best.result.x, SQP)
+        return float(result.f) if result.success else -math.inf
 
     @staticmethod
     def _record(tree: JointTree, solved: _Solved) -> dict[str, Any]:
@@ -325,7 +342,7 @@ class JointTreeMpcPlanner:
         if not self.reacting:
             base["fixed_xi"] = fixed_xi.reshape(fixed_xi.shape[0], s_n * h_n)
             base.update(self._tube_values(fixed_xi.shape[0]))
-        allowed = self._allowed(observation)
+        allowed = self._allowed(observation, real)
         return _Cycle(tree, problem, base, fixed_xi, fixed_v, allowed, real.n_columns)
 
     def _tube_values(self, rows: int) -> dict[str, np.ndarray]:
@@ -346,6 +363,10 @@ class JointTreeMpcPlanner:
     ) -> HumanModes:
         names = tuple(p.name for p in human.policies)
         if seen.state is None:
+            return HumanModes.single(human.vehicle_id, names[0], 0, present=False)
+        if not self.reacting and not self._may_meet(human, seen, observation):
+            # at a crossing no row of it can bind within the horizon: left out (its
+            # order is fixed, :meth:`_allowed`), like an HV not on the network
             return HumanModes.single(human.vehicle_id, names[0], 0, present=False)
         known = seen.branch
         if known is None and self.config.prescient:
@@ -370,6 +391,28 @@ class JointTreeMpcPlanner:
             k_known = k_branch + n_obs
         return HumanModes(human.vehicle_id, names, prior, k_branch, max(1, k_known))
 
+    def _may_meet(
+        self, human: HumanVehicle, seen: HumanObservation, observation: Observation
+    ) -> bool:
+        """Whether the AV and a crossing HV may both be in their conflict zone within the
+        horizon: not when either has left it (its rear past the zone's end) or cannot
+        reach it (from its speed at its largest acceleration, at most the road's
+        ``v_limit`` for the HV) before the horizon's end."""
+        assert seen.state is not None
+        ego = self.scenario.settings.ego
+        horizon_s = self.n_steps * self.dt_s
+        xi_a, v_a = seen.ego_xi_m, observation.ego.v_mps
+        if xi_a - ego.length_m > human.ego_conflict.zone_length_m:
+            return False  # the AV has passed this crossing
+        xi_h, v_h = seen.state.xi_m, seen.state.v_mps
+        if xi_h - human.settings.length_m > human.conflict.zone_length_m:
+            return False  # the HV has passed it
+        a_h = human.settings.driver.params().accel_max_mps2
+        return (
+            _reach_m(v_a, ego.accel_max_mps2, horizon_s) >= -xi_a
+            and _reach_m(v_h, a_h, horizon_s) >= -xi_h
+        )
+
     def _probability(
         self,
         i: int,
@@ -392,16 +435,19 @@ class JointTreeMpcPlanner:
             return np.asarray(prior, dtype=float)
         assert seen.state is not None
         if seen.branched:
-            if i not in self._frozen:
-                self._frozen[i] = self._crossing(
-                    human,
-                    seen.state.xi_m,
-                    seen.state.v_mps,
-                    seen.ego_xi_m,
-                    observation.ego.v_mps,
-                    names,
+            if i not in self._frozen or self._frozen[i][0] != seen.vehicle_id:
+                self._frozen[i] = (
+                    seen.vehicle_id,
+                    self._crossing(
+                        human,
+                        seen.state.xi_m,
+                        seen.state.v_mps,
+                        seen.ego_xi_m,
+                        observation.ego.v_mps,
+                        names,
+                    ),
                 )
-            return self._frozen[i]
+            return self._frozen[i][1]
         self._frozen.pop(i, None)
         k = min(k_branch, self.n_steps)
         xi_h, v_h = before
@@ -446,6 +492,13 @@ class JointTreeMpcPlanner:
         s_n, h_n = tree.n_columns, len(self.humans)
         xi = np.full((self.n_steps * substeps + 1, s_n, h_n), _ABSENT_XI_M)
         v = np.zeros((self.n_steps + 1, s_n, h_n))
+        ahead_of = self.ahead_of
+        if not self.reacting:  # at crossings by the positions now (places' vehicles change)
+            positions = [None if seen.state is None else seen.state.xi_m for seen in humans]
+            ahead_of = [
+                -1 if (j := index_ahead(self.humans, i, positions)) is None else j
+                for i in range(h_n)
+            ]
         for s in range(s_n):
             policies = []
             for human, mode in zip(self.humans, tree.modes(s), strict=True):
@@ -455,7 +508,7 @@ class JointTreeMpcPlanner:
                 humans,
                 policies,
                 tree.hv_before[:, s, :],
-                self.ahead_of,
+                ahead_of,
                 self.n_steps,
                 self.dt_s,
                 substeps,
@@ -483,13 +536,16 @@ class JointTreeMpcPlanner:
                 out.append(tuple(flipped))
         return [o for o in out if o in allowed]
 
-    def _allowed(self, observation: Observation) -> list[Option]:
+    def _allowed(self, observation: Observation, tree: JointTree) -> list[Option]:
         """The options the positions still allow: on one lane nobody overtakes, so an HV
         already on the shared lane ahead of the AV (or merged while the AV is not) stays
-        ahead, and one behind an AV that has merged stays behind (a gone HV is ahead)."""
+        ahead, and one behind an AV that has merged stays behind (a gone HV is ahead).
+        At a crossing an HV left out of the rows (gone, or it cannot meet the AV within
+        the horizon) has one order only: its rows are off either way."""
         every = self._options()
         if not self.reacting:
-            return every
+            out = [h for h, modes in enumerate(tree.humans) if not modes.present]
+            return [o for o in every if all(o[h] == 0 for h in out)]
         xi_a = observation.ego.xi_m
         low, high = 0, len(self.stream)
         for place, i in enumerate(self.stream):
@@ -837,6 +893,12 @@ def _roll_stream(
                 xi[i], v[i] = step(xi[i], v[i], u[i], dt_s)
         vs[k + 1] = v
     return xs, vs
+
+
+def _reach_m(v_mps: float, accel_mps2: float, horizon_s: float) -> float:
+    """The farthest a vehicle gets within ``horizon_s`` from speed ``v_mps`` at constant
+    acceleration ``accel_mps2`` [m] (an upper bound: no speed limit)."""
+    return v_mps * horizon_s + 0.5 * accel_mps2 * horizon_s * horizon_s
 
 
 def is_stopped(result: NlpResult) -> bool:
