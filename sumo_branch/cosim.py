@@ -799,6 +799,8 @@ class _Loop:
                 "served": {s.vehicle_id: s.to_dict() for s in self.places.served()},
                 # most vehicles at once in a place's area that no place held
                 "unplanned_max": self.places.unplanned_max,
+                # most vehicles at once in the areas of the places near the AV, held or not
+                "in_area_max": self.places.in_area_max,
             }
         return {
             "scenario": self.scenario.name,

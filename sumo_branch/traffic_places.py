@@ -136,6 +136,7 @@ class TrafficPlaces:
             self.places[human.index] = _Place(human, starts, lanes)
         self._taken: set[str] = set()  # every vehicle a place ever held
         self.unplanned_max = 0
+        self.in_area_max = 0
 
     def __contains__(self, index: int) -> bool:
         return index in self.places
@@ -206,6 +207,7 @@ class TrafficPlaces:
             if c[1] not in held and c[1] not in self.occupants()
         }
         self.unplanned_max = max(self.unplanned_max, len(unplanned))
+        self.in_area_max = max(self.in_area_max, len(unplanned) + len(self.occupants()))
 
     def release_all(self, sim: SumoSession, t: float) -> None:
         """Every held vehicle back to SUMO (the window ended)."""

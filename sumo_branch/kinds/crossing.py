@@ -222,7 +222,7 @@ class CrossingKind(ConflictKind):
         human_length = vehicle.settings.length_m
         cleared = observed.xi_m - human_length > zone_human
         waiting = observed.xi_m < 0.0 and observed.v_mps < 0.3 and observation.branch == "stop"
-        t_clear = idm.time_to(zone_ego + idm.length - ego.xi_m, ego.v_mps)
+        t_clear = idm.time_to_clear(zone_ego + idm.length - ego.xi_m, ego.v_mps)
         t_human = idm.time_to(-observed.xi_m, observed.v_mps) if observed.xi_m < 0.0 else 0.0
         go = cleared or waiting or t_clear + idm.params.gap_time_s < t_human
         if go:

@@ -111,6 +111,14 @@ class IdmPlanner:
         """Time to cover a distance at the current speed [s] (inf when standing)."""
         return _time_to(distance_m, v_mps)
 
+    def time_to_clear(self, distance_m: float, v_mps: float) -> float:
+        """The AV's time to cover a distance [s]: at its current speed, or from a
+        standstill (below 0.1 m/s) at its largest acceleration, so that a stopped AV
+        can still find that it has the time to go."""
+        if v_mps > 0.1 or distance_m <= 0.0:
+            return _time_to(distance_m, v_mps)
+        return math.sqrt(2.0 * distance_m / self.a_max)
+
 
 def _time_to(distance_m: float, v_mps: float) -> float:
     """Time to cover a distance at the current speed [s] (inf when standing)."""

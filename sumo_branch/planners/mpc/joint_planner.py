@@ -147,6 +147,9 @@ class JointTreeMpcPlanner:
         self._rollout_ms = 0.0
         # the last measured time of one SQP iteration (one QP) per tree size [ms]
         self._qp_ms: dict[int, float] = {}
+        # a QP's time per tree size to plan for [ms]: the slowest seen, decaying by
+        # QP_DECAY per solve, first the warm-up's times QP_WARMUP_FACTOR
+        self._qp_worst_ms: dict[int, float] = {}
         self._incumbent_options: tuple[Option, ...] | None = None
         self._incumbent_cost = math.inf
         #: the tree sizes with a built NLP: powers of two up to max_scenarios (a tree is
@@ -157,6 +160,29 @@ class JointTreeMpcPlanner:
             problem = self.problem(size)
             for method in (SQP, SQP_QUICK, IPOPT):
                 problem.solver(method)
+            self._qp_worst_ms[size] = QP_WARMUP_FACTOR * self._warm_up(problem)
+
+    def _warm_up(self, problem: JointProblem) -> float:
+        """One QP's time of a tree size [ms]: the best of three solves of a free road
+        (every HV's rows off) from a standing start."""
+        size, n = problem.spec.n_columns, self.n_steps
+        tie = np.zeros((n, size, size))
+        tie[:, np.arange(size), np.arange(size)] = 1.0
+        tie[:3, :, :] = 0.0
+        tie[:3, :, 0] = 1.0  # the first three steps shared, as in a tree
+        p = problem.pack(
+            {
+                "x0_a": [-50.0, 0.0],
+                "v_ref": self.scenario.settings.ego.v_ref_mps,
+                "tie": tie.reshape(n, size * size),
+                "weight": np.full(size, 1.0 / size),
+            }
+        )
+        times = []
+        for _ in range(3):
+            result = problem.solve(p, problem.rollout(np.zeros((n, size)), p), SQP)
+            times.append(result.solve_ms / max(1, result.iterations))
+        return min(times)
 
     def problem(self, n_columns: int) -> JointProblem:
         """The joint NLP with ``n_columns`` scenarios (built once per process)."""
@@ -241,7 +267,7 @@ class JointTreeMpcPlanner:
         if budget.finite:
             # a solve stops after the QP in flight once the clock passes its deadline:
             # end it one QP early, so the cycle ends within the budget (plus the rest)
-            qp_s = self._qp_ms.get(tree.n_columns, 0.0) * 1e-3
+            qp_s = self._qp_worst_ms.get(tree.n_columns, 0.0) * 1e-3
             set_wall_deadline(budget.wall_time_s() - qp_s)
         free_cost: float | None = None  # the free road's optimum: no combination is lower
         for options in self._candidates(cycle):
@@ -298,9 +324,11 @@ class JointTreeMpcPlanner:
         return max(set(statuses), key=statuses.count)
 
     def _expected_ms(self, n_columns: int) -> float:
-        """The last measured time of a solve of a tree of ``n_columns`` scenarios [ms]."""
+        """The time to plan for a solve of a tree of ``n_columns`` scenarios [ms]: its
+        last measured solve, and at least one QP at its slowest (a QP in flight is not
+        interrupted: a tree whose one QP does not fit the budget left is not started)."""
         size = next(n for n in self.sizes if n >= n_columns)
-        return self._solve_ms.get(size, 0.0)
+        return max(self._solve_ms.get(size, 0.0), self._qp_worst_ms.get(size, 0.0))
 
     # -- the tree ----------------------------------------------------------------------
     def _all_modes(self, observation: Observation) -> list[HumanModes]:
@@ -607,6 +635,10 @@ class JointTreeMpcPlanner:
         p = problem.pack({**cycle.base, **self._option_values(cycle, options)})
         x0 = self._guess(cycle, p, best, t_s)
         result = problem.solve(p, x0, method)
+        size = cycle.tree.n_columns
+        if method != IPOPT and result.iterations > 0:
+            qp_ms = result.solve_ms / result.iterations
+            self._qp_worst_ms[size] = max(qp_ms, QP_DECAY * self._qp_worst_ms.get(size, 0.0))
         if method == SQP and cycle.tree.n_columns > 1:
             self._solve_ms[cycle.tree.n_columns] = result.solve_ms
             if result.iterations > 0:
@@ -893,6 +925,15 @@ def _roll_stream(
                 xi[i], v[i] = step(xi[i], v[i], u[i], dt_s)
         vs[k + 1] = v
     return xs, vs
+
+
+#: The first QP of a tree with active safety rows took up to 3.6 times as long as the
+#: free-road warm-up's (``traffic_flows``, 8 scenarios x 4 HVs: 135 ms against 37 ms):
+#: a tree size is planned for at this many warm-up QPs until one is measured.
+QP_WARMUP_FACTOR = 4.0
+#: Per solve of a tree size the slowest QP time planned for decays by this factor, so
+#: that one slow outlier (the host's) does not rule a size out for the whole episode.
+QP_DECAY = 0.95
 
 
 def _reach_m(v_mps: float, accel_mps2: float, horizon_s: float) -> float:
