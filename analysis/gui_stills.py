@@ -34,6 +34,7 @@ STILLS = {
     "merge_traffic": (2.0, (130.0, 70.0)),
     "grid_crossing": (1.0, (180.0, 40.0)),
     "osm_crossing": (1.0, (130.0, 40.0)),
+    "traffic_flows": (15.0, (70.0, 30.0)),
 }
 
 

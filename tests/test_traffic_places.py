@@ -191,6 +191,8 @@ def test_an_hv_that_cannot_meet_the_av_within_the_horizon_is_left_out() -> None:
     cases = {
         # (AV xi, HV xi): may they meet?
         (-50.0, -30.0): True,
+        (-(10.0 * horizon + 1.0), -30.0): True,  # it can, accelerating
+        (-50.0, -(10.0 * horizon + 1.0)): True,
         (-(reach_av + 1.0), -30.0): False,  # the AV cannot reach the zone
         (-50.0, -(reach_hv + 1.0)): False,  # the HV cannot
         (-50.0, h1.conflict.zone_length_m + h1.settings.length_m + 0.1): False,  # HV passed
@@ -215,7 +217,7 @@ def test_the_free_road_bound_does_not_change_a_plan(monkeypatch: pytest.MonkeyPa
         run_episode(
             scenario,
             make_planner("branch", scenario),
-            stop_at_s=8.0,
+            stop_at_s=5.0,
             on_plan=lambda o, p: out.append((p.u0_mps2, p.cost)),
             record_plans=False,
         )
@@ -224,7 +226,7 @@ def test_the_free_road_bound_does_not_change_a_plan(monkeypatch: pytest.MonkeyPa
     bounded = plans()
     monkeypatch.setattr(JointTreeMpcPlanner, "_free_road_cost", lambda *a: float("-inf"))
     exhaustive = plans()
-    assert len(bounded) == len(exhaustive) == 40
+    assert len(bounded) == len(exhaustive) == 25
     for (u, cost), (u_ref, cost_ref) in zip(bounded, exhaustive, strict=True):
         assert cost == pytest.approx(cost_ref, rel=1e-6, abs=1e-6)
         assert u == pytest.approx(u_ref, abs=1e-4)

@@ -131,8 +131,16 @@ class ClusteredPlanner:
             oracle_branch=first.oracle_branch,
         )
         plan = self.planners[self.active].plan(inner)
+        # the AV's paths in the whole scenario's frame; ``hv`` (the one-HV drawing's
+        # path, along the scenario's first HV's route) only for the first HV itself
+        first_hv = members[0] == 0
         branches = tuple(
-            replace(b, av=replace(b.av, xi_m=b.av.xi_m - shift)) for b in plan.branches
+            replace(
+                b,
+                av=replace(b.av, xi_m=b.av.xi_m - shift),
+                hv=b.hv if first_hv else None,
+            )
+            for b in plan.branches
         )
         info: dict[str, Any] = {**plan.info, "cluster": self.active}
         return replace(plan, branches=branches, info=info)

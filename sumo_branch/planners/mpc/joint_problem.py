@@ -41,7 +41,7 @@ cycle's deadline like every solve of the package).
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -79,7 +79,8 @@ class JointHuman:
     """What the joint NLP fixes of one HV.
 
     Attributes:
-        vehicle_id: its SUMO id.
+        vehicle_id: its SUMO id (a name only: specs that differ in ids alone are equal,
+            so that places of like geometry share one NLP).
         driver: its gains and limits.
         geometry: the AV-HV pair's safety-rule constants (its zone, the AV's zone with it).
         ego_offset_m: the AV's position in this HV's conflict frame is ``xi_A + offset``
@@ -87,7 +88,7 @@ class JointHuman:
         ahead: index of the HV directly ahead on its lane (``-1``: none).
     """
 
-    vehicle_id: str
+    vehicle_id: str = field(compare=False)
     driver: DriverParams
     geometry: PairGeometry
     ego_offset_m: float
