@@ -72,7 +72,7 @@ PLAIN_XML = ("merge", "intersection", "intersection_two_way", "traffic_light")
 
 def test_network_names_and_files() -> None:
     assert NETWORK_NAMES[: len(PLAIN_XML)] == PLAIN_XML
-    assert NETWORK_NAMES[len(PLAIN_XML) :] == ("grid", "osm")
+    assert NETWORK_NAMES[len(PLAIN_XML) :] == ("grid", "grid_flows", "osm")
     assert set(SHIPPED_ROUTES) == set(NETWORK_NAMES)
     for name in PLAIN_XML:
         folder = netbuild.NETWORKS_DIR / name

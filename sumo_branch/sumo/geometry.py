@@ -76,6 +76,11 @@ SHIPPED_ROUTES: dict[str, dict[str, tuple[str, ...]]] = {
     "traffic_light": {"ego": ("approach", "exit")},
     # Through junctions B1 and C1 to the crossing at D1; the HV crosses northwards at D1.
     "grid": {"ego": ("A1B1", "B1C1", "C1D1", "D1E1"), "human": ("D0D1", "D1D2")},
+    # traffic_flows: the AV along row 1; the first place's route (southbound through C1)
+    "grid_flows": {
+        "ego": ("A1B1", "B1C1", "C1D1", "D1E1", "E1F1", "F1G1", "G1H1"),
+        "human": ("C2C1", "C1C0"),
+    },
     # Hauptstrasse eastwards through junction 3 to the 60-degree crossing at junction 4.
     "osm": {"ego": ("100#0", "100#1", "100#2"), "human": ("300#0", "300#1")},
 }
