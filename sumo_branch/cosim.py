@@ -338,6 +338,7 @@ class _Loop:
         self.sumo_driven = [h.settings.sumo_driven for h in world.humans]
         # places SUMO's traffic fills (from_traffic): agents and responses per vehicle
         self.places = TrafficPlaces(world, seed, self.dt)
+        self._served_inference: dict[str, Any] = {}  # per traffic vehicle, for its summary
         # when a SUMO-driven HV passed the belief's s_br [s] (no agent decides for it)
         self._passed_s_br: list[float | None] = [None] * len(world.humans)
         self.human_agent = self.agents[0] if self.agents else None
@@ -666,6 +667,11 @@ class _Loop:
                 "truth": truth,
                 "wrong": first_wrong,
             }
+        # the traffic's vehicles are listed under traffic.served (one column per vehicle
+        # id would grow a study's table with every vehicle of every episode)
+        self._served_inference = {
+            s.vehicle_id: per_hv.pop(s.vehicle_id) for s in self.places.served()
+        }
         return {
             "inference": per_hv,
             # mean time from branching to the first confident policy [s] (dt_obs: oracle)
@@ -752,6 +758,7 @@ class _Loop:
 
     # -- the summary ------------------------------------------------------------------
     def summary(self, seed: int) -> dict[str, Any]:
+        inference = self._inference_summary()  # first: traffic.served carries its parts
         t = np.array([r["t_s"] for r in self.records])
         xi = np.array([r["ego_xi_m"] for r in self.records])
         u = np.array([r["ego_u_mps2"] for r in self.records])
@@ -780,23 +787,24 @@ class _Loop:
             own_collision |= min_hv_gap is not None and min_hv_gap < 0.0
             several = {
                 # per HV id: its decision (``None``: it did not reach its s_br)
-                "hv_decisions": {
-                    **{
-                        h.vehicle_id: None if a.event is None else a.event.policy
-                        for h, a in zip(self.humans, self.agents, strict=True)
-                        if h.index not in self.places
-                    },
-                    **{
-                        s.vehicle_id: None if s.agent.event is None else s.agent.event.policy
-                        for s in self.places.served()
-                    },
+                "hv_decisions": {  # the traffic's vehicles': under traffic.served
+                    h.vehicle_id: None if a.event is None else a.event.policy
+                    for h, a in zip(self.humans, self.agents, strict=True)
+                    if h.index not in self.places
                 },
                 "min_hv_gap_m": min_hv_gap,
             }
         if self.places.places:
             several["traffic"] = {
                 # every vehicle a from_traffic place held: its place, when, its decision
-                "served": {s.vehicle_id: s.to_dict() for s in self.places.served()},
+                "served": [
+                    {
+                        "vehicle_id": s.vehicle_id,
+                        **s.to_dict(),
+                        "inference": self._served_inference.get(s.vehicle_id),
+                    }
+                    for s in self.places.served()
+                ],
                 # most vehicles at once in a place's area that no place held
                 "unplanned_max": self.places.unplanned_max,
                 # most vehicles at once in the areas of the places near the AV, held or not
@@ -844,7 +852,7 @@ class _Loop:
             "trips_unfinished": self.trips_unfinished,
             "trip_collisions": sorted(self.trip_collisions),
             **several,
-            **self._inference_summary(),
+            **inference,
         }
 
 

@@ -242,5 +242,9 @@ def test_branch_mpc_crosses_the_flows_of_column_c_without_collision() -> None:
     assert summary["min_gap_m"] is None or summary["min_gap_m"] > 0.0
     served = summary["traffic"]["served"]
     assert served, "no vehicle of the flows was taken"
-    assert all(summary["roles"][v] == "deciding_hv" for v in served)
+    assert all(summary["roles"][s["vehicle_id"]] == "deciding_hv" for s in served)
+    assert all(s["place"] in {h.vehicle_id for h in scenario.humans} for s in served)
     assert summary["travel_time_s"] is not None  # it passed column C
+    # what it did not plan against is counted, and fits within the vehicles seen
+    traffic = summary["traffic"]
+    assert 0 <= traffic["unplanned_max"] <= traffic["in_area_max"]
