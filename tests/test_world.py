@@ -14,6 +14,7 @@ from sumo_branch.cosim import run_episode
 from sumo_branch.kinds.light import earliest_arrival_s
 from sumo_branch.models.humans import DriverParams, HumanPolicy, PolicyKind
 from sumo_branch.models.inference import ModePosterior, floored, predicted_accelerations
+from sumo_branch.planners.base import HumanObservation, Observation, VehicleState
 from sumo_branch.planners.registry import make_planner
 from sumo_branch.planners.safety_layer import SafetyLayer, stops_behind
 from sumo_branch.scenario import ScenarioError, load_scenario
@@ -433,3 +434,45 @@ def test_robustness_table_pairs_each_world_with_the_nominal() -> None:
     )
     inside = module.robustness_table(crossing, margin_m=1.0).iloc[0]
     assert inside["collisions"] == 2 and inside["contacts"] == 1
+
+
+def _merge_view(xi_a: float, v_a: float, hv: tuple[float, float] | None) -> Observation:
+    """merge_stream seen with the AV at ``xi_a`` and its tail HV at ``hv`` (the others gone)."""
+    scenario = load_scenario("merge_stream")
+    humans = tuple(
+        HumanObservation(
+            vehicle_id=h.vehicle_id,
+            state=VehicleState(*hv) if hv is not None and i == 2 else None,
+            ego_xi_m=xi_a + scenario.ego_conflict.s_conflict_m - h.ego_conflict.s_conflict_m,
+            branched=True,
+        )
+        for i, h in enumerate(scenario.humans)
+    )
+    return Observation(t_s=11.2, ego=VehicleState(xi_a, v_a), ego_u_prev_mps2=0.0, humans=humans)
+
+
+@pytest.mark.parametrize(
+    ("hv", "stops"),
+    [
+        ((-0.7, 0.8), True),  # the study's case (merge_stream, tailgater, seed 71): beside
+        ((-12.0, 0.8), False),  # well behind: entering ahead of it is the planner's call
+        ((8.0, 3.0), False),  # its rear 3 m ahead of the AV's front: no overlap
+        (None, False),
+    ],
+)
+def test_the_av_does_not_enter_beside_an_hv(hv: tuple[float, float] | None, stops: bool) -> None:
+    """The entry rule by hand: 0.2 m before the merge point at 1.1 m/s, +3 m/s^2 for a
+    0.2 s period ends 0.09 m past it (committed); an HV whose front will be between the
+    AV's rear and 5.5 m ahead of its front is beside it: brake to stop before the merge
+    point (1.1^2 / (2 * 0.2) = 3.0 m/s^2)."""
+    scenario = load_scenario("merge_stream")
+    layer = SafetyLayer(ScriptedPlanner(lambda t: 3.0), scenario)
+    plan = layer.plan(_merge_view(-0.2, 1.1, hv))
+    if stops:
+        assert plan.u0_mps2 == pytest.approx(-(1.1**2) / (2 * 0.2))
+        assert plan.info["safety"]["rule"].startswith("entry")
+        assert layer.overrides == 1
+    else:
+        assert plan.u0_mps2 == 3.0 and "safety" not in plan.info
+    # from a standstill one period at +3 m/s^2 does not commit it (0.14 m before)
+    assert layer.plan(_merge_view(-0.2, 0.0, hv)).u0_mps2 == 3.0

@@ -36,6 +36,15 @@ At a crossing (kinds with an HV and no shared lane) one rule, the crossing's rea
   drives on at ``accel_max_mps2`` instead, unless an HV is inside a zone the AV has not
   cleared (then the fallback's braking stays).
 
+- **Entry rule** (before both): an input that would commit the AV to the shared lane
+  (after this period it could no longer stop before the merge point at
+  ``brake_max_mps2``) while an HV is *beside* it then (its front, extrapolated at its
+  speed, between the AV's rear and its own length ahead of the AV's front, ``MIN_GAP_M``
+  on both sides) is replaced by the braking that stops the AV before the merge point:
+  no driver model makes that entry safe. A planner that keeps its gaps never asks for
+  it; it fires when the world's HV is not where the belief put it (a tailgater that
+  came up beside a waiting AV).
+
 Every override is counted (the plan's ``info["safety"]``, the episode's
 ``safety_overrides``). The light passes through unchanged; its safety rests on the
 planners' own constraints.
@@ -199,7 +208,35 @@ class SafetyLayer(PlannerWrapper):
                 u, rule = u0, None  # driving on would break the front invariant
             elif not self._front_holds(observation, leaders, u0):
                 u, rule = -self.brake_max, "front: cannot stop behind the HV ahead"
+        stop = self._stop_before_entering_beside(observation, u)
+        if stop is not None:
+            u, rule = stop, "entry: an HV beside the merge point, wait for it to pass"
         return plan if rule is None else self._override(plan, u, rule)
+
+    def _stop_before_entering_beside(self, observation: Observation, u: float) -> float | None:
+        """The entry rule (see the module): the braking that keeps the AV before the merge
+        point when ``u`` would commit it to the shared lane beside an HV, else ``None``."""
+        v_a, dt = observation.ego.v_mps, self.period_s
+        for human, seen in zip(self.scenario.humans, observed_humans(observation), strict=False):
+            if seen.state is None:
+                continue
+            xi_a = seen.ego_xi_m
+            if xi_a + v_a * v_a / (2.0 * self.brake_max) >= 0.0:
+                return None  # committed already: braking cannot keep it out
+            v_next = max(0.0, v_a + u * dt)
+            xi_next = xi_a + 0.5 * (v_a + v_next) * dt
+            if xi_next + v_next * v_next / (2.0 * self.brake_max) < 0.0:
+                continue  # it can still stop before the merge point after this period
+            xi_h = seen.state.xi_m + seen.state.v_mps * dt
+            beside = (
+                xi_next - self.length - MIN_GAP_M
+                < xi_h
+                < xi_next + human.settings.length_m + MIN_GAP_M
+            )
+            if beside:
+                remaining = max(-xi_a, 0.05)
+                return max(-self.brake_max, min(0.0, -v_a * v_a / (2.0 * remaining)))
+        return None
 
     def _override(self, plan: Plan, u: float, rule: str) -> Plan:
         """``plan`` with its first input ``u`` [m/s^2], counted, the rule in its info."""
