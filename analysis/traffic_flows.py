@@ -21,6 +21,7 @@ the AV, so the roles are summed) with its paired difference from IDM.
 from __future__ import annotations
 
 import argparse
+import ast
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -89,7 +90,7 @@ def flows_table(results: StudyResults) -> pd.DataFrame:
                 "solve_ms_max": float(group["solve_ms_max"].max()),
                 "deadline_cuts_per_100": _per_100(group, "deadline_cuts", cycles),
                 "fallbacks_per_100": _per_100(group, "fallbacks", cycles),
-                "served": float(pd.to_numeric(group["traffic_served"]).mean()),
+                "served": float(group["traffic_served"].map(_count).mean()),
                 "in_area_max": int(pd.to_numeric(group["traffic_in_area_max"]).max()),
                 "unplanned_max": int(pd.to_numeric(group["traffic_unplanned_max"]).max()),
                 "traffic_time_loss_s": float(group["traffic_time_loss_s"].mean()),
@@ -113,6 +114,16 @@ def _paired(
         demand = _demand(r[DEMAND_KEY]) if DEMAND_KEY in table else "x1"
         out[(str(r["variant"]), demand)] = (r["difference_mean"], r["difference_ci95"])
     return out
+
+
+def _count(value: object) -> float:
+    """How many vehicles ``traffic_served`` lists (a count, or the list a study run
+    before the flattening of nested lists stored, as text in a CSV)."""
+    if isinstance(value, (list, tuple)):
+        return float(len(value))
+    if isinstance(value, str):
+        return float(len(ast.literal_eval(value)))
+    return float(value) if value is not None else math.nan
 
 
 def _per_100(group: pd.DataFrame, column: str, cycles: float) -> float:

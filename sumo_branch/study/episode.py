@@ -144,14 +144,16 @@ def _run(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, str], dict[str, s
 
 def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
     """The ``run --json`` summary as flat columns: ``solve_ms.median`` ->
-    ``solve_ms_median``, lists -> their length (``sumo_collisions``), paths dropped."""
+    ``solve_ms_median``, lists -> their length (``sumo_collisions``, ``traffic_served``),
+    paths dropped."""
     flat: dict[str, Any] = {}
     for key, value in summary.items():
         if key in _DROPPED:
             continue
         if isinstance(value, Mapping):
             for sub, item in value.items():
-                flat[f"{key}_{sub}"] = item
+                # a list one level down counts too (traffic.served: the vehicles taken)
+                flat[f"{key}_{sub}"] = len(item) if isinstance(item, (list, tuple)) else item
         elif isinstance(value, (list, tuple)):
             flat[key] = len(value)
         else:
