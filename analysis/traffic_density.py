@@ -24,7 +24,14 @@ import numpy as np
 import pandas as pd
 
 from sumo_branch.study import load_study
-from sumo_branch.study.report import mean_ci, paired_differences, with_traffic_measures
+from sumo_branch.study.report import (
+    column_sum,
+    mean_ci,
+    paired_differences,
+    per_100_cycles,
+    signed_pm,
+    with_traffic_measures,
+)
 from sumo_branch.study.tables import StudyResults
 
 DENSITY_KEY = "active_humans"
@@ -57,7 +64,7 @@ def density_table(results: StudyResults) -> pd.DataFrame:
                 "hv_collisions": int(
                     (pd.to_numeric(group.get("min_hv_gap_m", pd.Series(dtype=float))) < 0.0).sum()
                 ),
-                "sumo_collisions": int(_sum(group, "sumo_collisions")),
+                "sumo_collisions": int(column_sum(group, "sumo_collisions")),
                 "min_gap_m": float(group["min_gap_m"].min()) if len(group) else math.nan,
                 "cost": c_mean,
                 "cost_ci95": c_half,
@@ -66,8 +73,8 @@ def density_table(results: StudyResults) -> pd.DataFrame:
                 "solve_ms_median": float(group["solve_ms_median"].median()),
                 "solve_ms_p95": float(group["solve_ms_p95"].max()),
                 "solve_ms_max": float(group["solve_ms_max"].max()),
-                "deadline_cuts_per_100": _per_100(group, "deadline_cuts", cycles),
-                "fallbacks_per_100": _per_100(group, "fallbacks", cycles),
+                "deadline_cuts_per_100": per_100_cycles(group, "deadline_cuts", cycles),
+                "fallbacks_per_100": per_100_cycles(group, "fallbacks", cycles),
                 "hv_time_loss_s": l_mean,
                 "hv_time_loss_ci95": l_half,
                 "loss_vs_idm": loss.get((variant, n), (math.nan, math.nan))[0],
@@ -89,22 +96,6 @@ def _paired(
     }
 
 
-def _per_100(group: pd.DataFrame, column: str, cycles: float) -> float:
-    return 100.0 * _sum(group, column) / cycles if cycles else math.nan
-
-
-def _sum(group: pd.DataFrame, column: str) -> float:
-    return float(pd.to_numeric(group[column], errors="coerce").fillna(0).sum())
-
-
-def _pm(mean: float, half: float, digits: int = 1) -> str:
-    if mean is None or math.isnan(mean):
-        return "-"
-    if half is None or math.isnan(half):
-        return f"{mean:+.{digits}f}"
-    return f"{mean:+.{digits}f} ± {half:.{digits}f}"
-
-
 def markdown(table: pd.DataFrame) -> str:
     """The table as Markdown."""
     head = (
@@ -118,12 +109,12 @@ def markdown(table: pd.DataFrame) -> str:
         vs_branch = (
             "—"
             if r["variant"] == COST_REFERENCE
-            else _pm(r["cost_vs_branch"], r["cost_vs_branch_ci95"])
+            else signed_pm(r["cost_vs_branch"], r["cost_vs_branch_ci95"])
         )
         vs_idm = (
             "—"
             if r["variant"] == TRAFFIC_REFERENCE
-            else _pm(r["loss_vs_idm"], r["loss_vs_idm_ci95"], 2)
+            else signed_pm(r["loss_vs_idm"], r["loss_vs_idm_ci95"], 2)
         )
         solve = (
             "-"

@@ -29,7 +29,14 @@ from pathlib import Path
 import pandas as pd
 
 from sumo_branch.study import load_study
-from sumo_branch.study.report import mean_ci, paired_differences, with_traffic_measures
+from sumo_branch.study.report import (
+    column_sum,
+    mean_ci,
+    paired_differences,
+    per_100_cycles,
+    signed_pm,
+    with_traffic_measures,
+)
 from sumo_branch.study.tables import StudyResults
 
 DEMAND_KEY = "sumo.options"
@@ -76,8 +83,8 @@ def flows_table(results: StudyResults) -> pd.DataFrame:
                 "failed": len(every) - len(group),
                 "av_collisions": int((pd.to_numeric(group["min_gap_m"]) < 0.0).sum()),
                 "hv_collisions": int((pd.to_numeric(group["min_hv_gap_m"]) < 0.0).sum()),
-                "sumo_collisions": int(_sum(group, "sumo_collisions")),
-                "trip_collisions": int(_sum(group, "trip_collisions")),
+                "sumo_collisions": int(column_sum(group, "sumo_collisions")),
+                "trip_collisions": int(column_sum(group, "trip_collisions")),
                 "min_gap_m": float(pd.to_numeric(group["min_gap_m"]).min()),
                 "cost": c_mean,
                 "cost_ci95": c_half,
@@ -88,8 +95,8 @@ def flows_table(results: StudyResults) -> pd.DataFrame:
                 "solve_ms_median": float(group["solve_ms_median"].median()),
                 "solve_ms_p95": float(group["solve_ms_p95"].max()),
                 "solve_ms_max": float(group["solve_ms_max"].max()),
-                "deadline_cuts_per_100": _per_100(group, "deadline_cuts", cycles),
-                "fallbacks_per_100": _per_100(group, "fallbacks", cycles),
+                "deadline_cuts_per_100": per_100_cycles(group, "deadline_cuts", cycles),
+                "fallbacks_per_100": per_100_cycles(group, "fallbacks", cycles),
                 "served": float(group["traffic_served"].map(_count).mean()),
                 "in_area_max": int(pd.to_numeric(group["traffic_in_area_max"]).max()),
                 "unplanned_max": int(pd.to_numeric(group["traffic_unplanned_max"]).max()),
@@ -122,26 +129,9 @@ def _count(value: object) -> float:
     if isinstance(value, (list, tuple)):
         return float(len(value))
     if isinstance(value, str):
-        return float(len(ast.literal_eval(value)))
+        value = ast.literal_eval(value)
+        return float(len(value)) if isinstance(value, (list, tuple)) else float(value)
     return float(value) if value is not None else math.nan
-
-
-def _per_100(group: pd.DataFrame, column: str, cycles: float) -> float:
-    return 100.0 * _sum(group, column) / cycles if cycles else math.nan
-
-
-def _sum(group: pd.DataFrame, column: str) -> float:
-    if column not in group:
-        return 0.0
-    return float(pd.to_numeric(group[column], errors="coerce").fillna(0).sum())
-
-
-def _pm(mean: float, half: float, digits: int = 1) -> str:
-    if mean is None or math.isnan(mean):
-        return "-"
-    if half is None or math.isnan(half):
-        return f"{mean:+.{digits}f}"
-    return f"{mean:+.{digits}f} ± {half:.{digits}f}"
 
 
 def markdown(table: pd.DataFrame) -> str:
@@ -157,12 +147,12 @@ def markdown(table: pd.DataFrame) -> str:
         vs_branch = (
             "—"
             if r["variant"] == COST_REFERENCE
-            else _pm(r["cost_vs_branch"], r["cost_vs_branch_ci95"])
+            else signed_pm(r["cost_vs_branch"], r["cost_vs_branch_ci95"])
         )
         vs_idm = (
             "—"
             if r["variant"] == TRAFFIC_REFERENCE
-            else _pm(r["loss_vs_idm"], r["loss_vs_idm_ci95"])
+            else signed_pm(r["loss_vs_idm"], r["loss_vs_idm_ci95"])
         )
         travel = f"{r['travel_s']:.1f}" + (f" ({r['no_travel']} never)" if r["no_travel"] else "")
         lines.append(

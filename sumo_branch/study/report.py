@@ -443,6 +443,27 @@ def _pm(mean: float, half: float) -> str:
     return f"{mean:.2f} ± {half:.2f}"
 
 
+def signed_pm(mean: float, half: float, digits: int = 1) -> str:
+    """A paired difference as text: ``+1.2 ± 0.3`` (``-`` without a mean)."""
+    if mean is None or math.isnan(mean):
+        return "-"
+    if half is None or math.isnan(half):
+        return f"{mean:+.{digits}f}"
+    return f"{mean:+.{digits}f} ± {half:.{digits}f}"
+
+
+def column_sum(group: pd.DataFrame, column: str) -> float:
+    """The sum of a numeric column, gaps as 0 (0 without the column)."""
+    if column not in group:
+        return 0.0
+    return float(pd.to_numeric(group[column], errors="coerce").fillna(0).sum())
+
+
+def per_100_cycles(group: pd.DataFrame, column: str, cycles: float) -> float:
+    """A count column per 100 planning cycles (``nan`` without cycles)."""
+    return 100.0 * column_sum(group, column) / cycles if cycles else math.nan
+
+
 # -- the AV's effect on traffic -------------------------------------------------------
 #: Per-episode traffic measures from the trips table: column -> (roles, tripinfo field).
 TRAFFIC_MEASURES = {
