@@ -468,6 +468,12 @@ def test_the_av_does_not_enter_beside_an_hv(hv: tuple[float, float] | None, stop
     scenario = load_scenario("merge_stream")
     layer = SafetyLayer(ScriptedPlanner(lambda t: 3.0), scenario)
     plan = layer.plan(_merge_view(-0.2, 1.1, hv))
+    # 8.5 m before the merge point at 10 m/s (seed 62's cycle at 8.6 s, inferred) with
+    # the tail HV's front 3.8 m behind the AV's: committed after this period, but the AV
+    # reaches the merge point 0.82 s later, the HV (7.5 m/s) 6.2 m behind it: not beside
+    assert SafetyLayer(ScriptedPlanner(lambda t: 2.0), scenario).plan(
+        _merge_view(-8.5, 10.0, (-12.3, 7.5))
+    ).u0_mps2 == pytest.approx(2.0)
     if stops:
         assert plan.u0_mps2 == pytest.approx(-(1.1**2) / (2 * 0.2))
         assert plan.info["safety"]["rule"].startswith("entry")

@@ -38,10 +38,11 @@ At a crossing (kinds with an HV and no shared lane) one rule, the crossing's rea
 
 - **Entry rule** (before both): an input that would commit the AV to the shared lane
   (after this period it could no longer stop before the merge point at
-  ``brake_max_mps2``) while an HV is *beside* it then (its front, extrapolated at its
-  speed, between the AV's rear and its own length ahead of the AV's front, ``MIN_GAP_M``
-  on both sides) is replaced by the braking that stops the AV before the merge point:
-  no driver model makes that entry safe. A planner that keeps its gaps never asks for
+  ``brake_max_mps2``) while an HV will be *beside* it as its front reaches the merge
+  point (the input held for the period, then its speed; the HV's front at its speed
+  between the AV's rear and its own length ahead of the AV's front, ``MIN_GAP_M`` on
+  both sides) is replaced by the braking that stops the AV before the merge point: no
+  driver model makes that entry safe. A planner that keeps its gaps never asks for
   it; it fires when the world's HV is not where the belief put it (a tailgater that
   came up beside a waiting AV).
 
@@ -65,6 +66,25 @@ __all__ = ["MIN_GAP_M", "SafetyLayer", "stops_behind"]
 
 #: Bumper gap the front invariant keeps at a standstill [m].
 MIN_GAP_M = 0.5
+
+
+def _time_to_reach(
+    distance_m: float, v_mps: float, u_mps2: float, period_s: float, v_next_mps: float
+) -> float:
+    """When a vehicle covers ``distance_m`` holding ``u`` for ``period_s``, then its speed
+    ``v_next`` [s] (``inf`` if it stops first)."""
+    a = 0.5 * u_mps2
+    if abs(a) < 1e-12:
+        t = distance_m / v_mps if v_mps > 0.0 else math.inf
+    else:
+        disc = v_mps * v_mps + 4.0 * a * distance_m
+        t = (-v_mps + math.sqrt(disc)) / (2.0 * a) if disc >= 0.0 else math.inf
+    if 0.0 <= t <= period_s:
+        return t
+    covered = 0.5 * (v_mps + v_next_mps) * period_s
+    if v_next_mps <= 0.0:
+        return math.inf
+    return period_s + (distance_m - covered) / v_next_mps
 
 
 def stops_behind(
@@ -215,25 +235,22 @@ class SafetyLayer(PlannerWrapper):
 
     def _stop_before_entering_beside(self, observation: Observation, u: float) -> float | None:
         """The entry rule (see the module): the braking that keeps the AV before the merge
-        point when ``u`` would commit it to the shared lane beside an HV, else ``None``."""
+        point when ``u`` would commit it to the shared lane and an HV will be beside it
+        as its front reaches the merge point, else ``None``."""
         v_a, dt = observation.ego.v_mps, self.period_s
         for human, seen in zip(self.scenario.humans, observed_humans(observation), strict=False):
             if seen.state is None:
                 continue
             xi_a = seen.ego_xi_m
-            if xi_a + v_a * v_a / (2.0 * self.brake_max) >= 0.0:
-                return None  # committed already: braking cannot keep it out
+            if xi_a >= 0.0 or xi_a + v_a * v_a / (2.0 * self.brake_max) >= 0.0:
+                return None  # on the shared lane, or committed already: braking cannot help
             v_next = max(0.0, v_a + u * dt)
             xi_next = xi_a + 0.5 * (v_a + v_next) * dt
             if xi_next + v_next * v_next / (2.0 * self.brake_max) < 0.0:
                 continue  # it can still stop before the merge point after this period
-            xi_h = seen.state.xi_m + seen.state.v_mps * dt
-            beside = (
-                xi_next - self.length - MIN_GAP_M
-                < xi_h
-                < xi_next + human.settings.length_m + MIN_GAP_M
-            )
-            if beside:
+            t_enter = _time_to_reach(-xi_a, v_a, u, dt, v_next)
+            xi_h = seen.state.xi_m + seen.state.v_mps * t_enter  # the HV's front then
+            if -self.length - MIN_GAP_M < xi_h < human.settings.length_m + MIN_GAP_M:
                 remaining = max(-xi_a, 0.05)
                 return max(-self.brake_max, min(0.0, -v_a * v_a / (2.0 * remaining)))
         return None
