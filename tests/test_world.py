@@ -14,7 +14,7 @@ from sumo_branch.cosim import run_episode
 from sumo_branch.kinds.light import earliest_arrival_s
 from sumo_branch.models.humans import DriverParams, HumanPolicy, PolicyKind
 from sumo_branch.models.inference import ModePosterior, floored, predicted_accelerations
-from sumo_branch.planners.base import HumanObservation, Observation, VehicleState
+from sumo_branch.planners.base import HumanObservation, Observation, Plan, VehicleState
 from sumo_branch.planners.registry import make_planner
 from sumo_branch.planners.safety_layer import SafetyLayer, stops_behind
 from sumo_branch.scenario import ScenarioError, load_scenario
@@ -436,6 +436,18 @@ def test_robustness_table_pairs_each_world_with_the_nominal() -> None:
     assert inside["collisions"] == 2 and inside["contacts"] == 1
 
 
+class _FallingBack:
+    """A planner whose every plan is a fallback applying ``u`` [m/s^2]."""
+
+    name = "falling_back"
+
+    def __init__(self, u: float) -> None:
+        self.u = u
+
+    def plan(self, observation: Observation) -> Plan:
+        return Plan(u0_mps2=self.u, status="fallback: test", fallback=True)
+
+
 def _merge_view(xi_a: float, v_a: float, hv: tuple[float, float] | None) -> Observation:
     """merge_stream seen with the AV at ``xi_a`` and its tail HV at ``hv`` (the others gone)."""
     scenario = load_scenario("merge_stream")
@@ -466,12 +478,15 @@ def test_the_av_does_not_enter_beside_an_hv(hv: tuple[float, float] | None, stop
     AV's rear and 5.5 m ahead of its front is beside it: brake to stop before the merge
     point (1.1^2 / (2 * 0.2) = 3.0 m/s^2)."""
     scenario = load_scenario("merge_stream")
-    layer = SafetyLayer(ScriptedPlanner(lambda t: 3.0), scenario)
+    layer = SafetyLayer(_FallingBack(3.0), scenario)
     plan = layer.plan(_merge_view(-0.2, 1.1, hv))
+    # a planner's own plan is never changed by it (its prediction may have the HV brake)
+    own = SafetyLayer(ScriptedPlanner(lambda t: 3.0), scenario).plan(_merge_view(-0.2, 1.1, hv))
+    assert own.u0_mps2 == 3.0 and "safety" not in own.info
     # 8.5 m before the merge point at 10 m/s (seed 62's cycle at 8.6 s, inferred) with
     # the tail HV's front 3.8 m behind the AV's: committed after this period, but the AV
     # reaches the merge point 0.82 s later, the HV (7.5 m/s) 6.2 m behind it: not beside
-    assert SafetyLayer(ScriptedPlanner(lambda t: 2.0), scenario).plan(
+    assert SafetyLayer(_FallingBack(2.0), scenario).plan(
         _merge_view(-8.5, 10.0, (-12.3, 7.5))
     ).u0_mps2 == pytest.approx(2.0)
     if stops:

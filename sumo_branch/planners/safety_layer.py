@@ -42,9 +42,9 @@ At a crossing (kinds with an HV and no shared lane) one rule, the crossing's rea
   point (the input held for the period, then its speed; the HV's front at its speed
   between the AV's rear and its own length ahead of the AV's front, ``MIN_GAP_M`` on
   both sides) is replaced by the braking that stops the AV before the merge point: no
-  driver model makes that entry safe. A planner that keeps its gaps never asks for
-  it; it fires when the world's HV is not where the belief put it (a tailgater that
-  came up beside a waiting AV).
+  driver model makes that entry safe. Like the rear rule it acts on the planner's
+  fallback only: a planner's own plan may merge ahead of an HV its prediction has
+  braking for the AV (an HV at constant speed would be beside it), and is not changed.
 
 Every override is counted (the plan's ``info["safety"]``, the episode's
 ``safety_overrides``). The light passes through unchanged; its safety rests on the
@@ -228,7 +228,7 @@ class SafetyLayer(PlannerWrapper):
                 u, rule = u0, None  # driving on would break the front invariant
             elif not self._front_holds(observation, leaders, u0):
                 u, rule = -self.brake_max, "front: cannot stop behind the HV ahead"
-        stop = self._stop_before_entering_beside(observation, u)
+        stop = self._stop_before_entering_beside(observation, u) if plan.fallback else None
         if stop is not None:
             u, rule = stop, "entry: an HV beside the merge point, wait for it to pass"
         return plan if rule is None else self._override(plan, u, rule)
