@@ -200,14 +200,15 @@ class TrafficPlaces:
             _, vehicle_id, s, odometer = max(mine)  # nearest its conflict point
             held.add(vehicle_id)
             self._take(sim, place, vehicle_id, s, odometer, t)
+        occupants = set(self.occupants())  # once per step, not once per candidate
         unplanned = {
             c[1]
             for options in candidates.values()
             for c in options
-            if c[1] not in held and c[1] not in self.occupants()
+            if c[1] not in held and c[1] not in occupants
         }
         self.unplanned_max = max(self.unplanned_max, len(unplanned))
-        self.in_area_max = max(self.in_area_max, len(unplanned) + len(self.occupants()))
+        self.in_area_max = max(self.in_area_max, len(unplanned) + len(occupants))
 
     def release_all(self, sim: SumoSession, t: float) -> None:
         """Every held vehicle back to SUMO (the window ended)."""
