@@ -7,11 +7,13 @@ without the scenario file (network, routes, conflict points)::
                 "kind": "driver_type", "network_file": "/.../merge.net.xml",
                 "ego_route": [...], "human_route": [...] or null,
                 "ego_s_conflict_m": 303.88, "human_s_conflict_m": ... or null,
-                "ego_zone_length_m": 0.0, "human_zone_length_m": ..., "period_s": 0.2}}
+                "ego_zone_length_m": 0.0, "human_zone_length_m": ..., "period_s": 0.2,
+                "humans": [{"id": ..., "route": [...], "s_conflict_m": ...}, ...]}}
 
 then one line per planning cycle, ``{"t": <time [s]>, "plan": <Plan.to_dict()>}`` with
 every branch's probability, policy, order and the AV's and HV's predicted ``t`` [s],
-``s`` (= ``xi = s - s_conflict``) [m], ``v`` [m/s], ``u`` [m/s^2]. The plan's
+``s`` (= ``xi = s - s_conflict``) [m], ``v`` [m/s], ``u`` [m/s^2] (with several HVs,
+each HV's under ``humans``, in its own conflict's frame: the header's ``humans``). The plan's
 ``info["combinations"]`` (the per-combination solver log) is left out: it is the bulk of
 the plan and the solver's business, not the tree's.
 """
@@ -25,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .planners.base import BranchPlan, Plan, Trajectory
+from .planners.base import BranchPlan, HumanBranchPlan, Plan, Trajectory
 
 if TYPE_CHECKING:
     from .scenario import Scenario
@@ -60,6 +62,15 @@ def plans_header(scenario: Scenario, planner_name: str, seed: int) -> dict[str, 
         ),
         "period_s": settings.planner.period_s,
         "duration_s": settings.duration_s,
+        # every HV's road (a plan over several HVs names them by these ids)
+        "humans": [
+            {
+                "id": human.vehicle_id,
+                "route": list(human.settings.route),
+                "s_conflict_m": human.conflict.s_conflict_m,
+            }
+            for human in scenario.humans
+        ],
     }
 
 
@@ -128,6 +139,18 @@ def plan_from_dict(document: Mapping[str, Any]) -> Plan:
             return None
         return Trajectory(*(np.asarray(d[key], dtype=float) for key in ("t", "s", "v", "u")))
 
+    def humans(d: Mapping[str, Mapping[str, Any]] | None) -> tuple[HumanBranchPlan, ...]:
+        return tuple(
+            HumanBranchPlan(
+                vehicle_id,
+                h["policy"],
+                h["order"],
+                trajectory(h),  # type: ignore[arg-type]
+                bool(h.get("present", True)),
+            )
+            for vehicle_id, h in (d or {}).items()
+        )
+
     branches = tuple(
         BranchPlan(
             b["policy"],
@@ -135,6 +158,8 @@ def plan_from_dict(document: Mapping[str, Any]) -> Plan:
             b["order"],
             trajectory(b["av"]),  # type: ignore[arg-type]
             trajectory(b["hv"]),
+            humans(b.get("humans")),
+            b.get("tied_steps"),
         )
         for b in document["branches"]
     )

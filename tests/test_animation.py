@@ -19,6 +19,8 @@ from sumo_branch import animation
 from sumo_branch.animation import AnimationError, animate, writer_for
 from sumo_branch.cli import main
 from sumo_branch.cosim import run_episode
+from sumo_branch.plan_record import plans_header, read_plans, write_plans
+from sumo_branch.planners.base import BranchPlan, HumanBranchPlan, Plan, Trajectory
 from sumo_branch.recorded import RecordingError, load_run_dir
 from sumo_branch.scenario import load_scenario
 from sumo_branch.sumo.drawing import Scene, tree_drawing
@@ -134,3 +136,74 @@ def test_mp4_without_ffmpeg_says_what_to_install(monkeypatch: pytest.MonkeyPatch
 def test_run_dir_without_plans_is_refused(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="run SCENARIO --out"):
         load_run_dir(tmp_path)
+
+
+def _two_hv_plan(
+    ids: tuple[str, str], xi_south: float, xi_north: float, north_present: bool = True
+) -> Plan:
+    """A hand-made plan over intersection_two_way's two HVs: two joint branches, the HV
+    from the south stops in one (P 0.3) and crosses in the other, the one from the north
+    crosses in both; a third HV id is off the network."""
+    t = np.linspace(0.0, 4.0, 21)
+
+    def path(xi0: float, v: float) -> Trajectory:
+        return Trajectory(t, xi0 + v * t, np.full(t.size, v), np.zeros(t.size - 1))
+
+    branches = []
+    for policy, probability in (("stop", 0.3), ("cross", 0.7)):
+        humans = (
+            HumanBranchPlan(ids[0], policy, "ahead", path(xi_south, 8.0)),
+            HumanBranchPlan(ids[1], "cross", "behind", path(xi_north, 10.0), north_present),
+            HumanBranchPlan("gone", "cross", "ahead", path(0.0, 1.0), present=False),
+        )
+        branches.append(
+            BranchPlan(
+                f"{policy}/cross",
+                probability,
+                "ahead,behind",
+                path(-60.0, 9.0),
+                humans[0].trajectory,
+                humans,
+            )
+        )
+    return Plan(0.5, branches=tuple(branches))
+
+
+def test_every_hv_of_a_joint_plan_is_drawn_on_its_own_road(tmp_path: Path) -> None:
+    from sumolib.geomhelper import positionAtShapeOffset
+
+    scenario = load_scenario("intersection_two_way")
+    header = plans_header(scenario, "branch", 0)
+    roads = {h["id"]: h for h in header["humans"]}
+    south, north = ids = tuple(h.vehicle_id for h in scenario.humans)  # the file's order
+    assert list(roads) == list(ids) and len(ids) == 2
+    plan = _two_hv_plan(ids, -50.0, -70.0)
+    # The plans file keeps each HV's path and the roads.
+    path = write_plans(tmp_path / "plans.jsonl", header, [(1.0, plan)])
+    read_header, [(_, read)] = read_plans(path)
+    assert [h.vehicle_id for h in read.branches[1].humans] == [south, north, "gone"]
+    assert read.branches[0].humans[2].present is False
+    np.testing.assert_array_equal(
+        read.branches[0].humans[1].trajectory.xi_m, plan.branches[0].humans[1].trajectory.xi_m
+    )
+    drawing = tree_drawing(Scene.from_header(read_header), 1.0, read)
+    hv_lines = [line for line in drawing.lines if line.vehicle == "hv"]
+    # 2 branches x the 2 HVs on the network; the absent one not drawn
+    assert sorted(line.key for line in hv_lines) == ["hv.0.0", "hv.0.1", "hv.1.0", "hv.1.1"]
+    net = read_net(scenario.network_file)
+    for line in hv_lines:
+        vehicle = ids[int(line.key[-1])]
+        xi0 = -50.0 if vehicle == south else -70.0
+        # its first point: where SUMO puts a vehicle at that lane position (sumolib's own
+        # shape offset on its first edge's lane), up to the branch's sideways shift
+        lane = net.getEdge(roads[vehicle]["route"][0]).getLane(0)
+        expected = positionAtShapeOffset(lane.getShape(), roads[vehicle]["s_conflict_m"] + xi0)
+        assert np.hypot(*(line.xy[0] - np.asarray(expected))) < 1.5, line.key
+    from_south = next(line for line in hv_lines if line.key == "hv.0.0").xy
+    from_north = next(line for line in hv_lines if line.key == "hv.0.1").xy
+    assert from_south[-1, 1] > from_south[0, 1] and from_north[-1, 1] < from_north[0, 1]
+    labels = {mark.text for mark in drawing.marks if mark.key.startswith("belief")}
+    assert labels == {f"{south}: stop 0.30 cross 0.70", f"{north}: cross (known)"}
+    # An HV the plan holds as not on the network (an empty place) is not drawn.
+    alone = tree_drawing(Scene.from_header(header), 1.0, _two_hv_plan(ids, -50.0, -70.0, False))
+    assert sorted(line.key for line in alone.lines if line.vehicle == "hv") == ["hv.0.0", "hv.1.0"]

@@ -10,20 +10,23 @@ coloured by the branch's policy, as wide as its probability, shifted sideways pe
 road stay visible side by side; a dot marks every second of
 the prediction. Labels: each AV branch's end (policy, probability, the AV's order), the
 HV's mode belief at the HV (the light's at the stop line), the cycle's time and input at
-the AV.
+the AV. A plan over several HVs (``BranchPlan.humans``) draws every HV on the network
+along its own road (the scene's ``humans``), each labelled with its own belief (its
+policies' probabilities summed over the joint branches).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..palette import branch_rgb, line_width
-from ..planners.base import Plan, Trajectory
+from ..planners.base import BranchPlan, HumanBranchPlan, Plan, Trajectory
 from .geometry import route_xy
 
 #: Sideways spacing of branches drawn along one road [m]: the AV's paths to the left of
@@ -43,6 +46,21 @@ DOT_EVERY_S = 1.0
 
 
 @dataclass(frozen=True)
+class HumanRoad:
+    """The road of one HV of a scenario with several.
+
+    Attributes:
+        vehicle_id: how the plans name it (``HumanBranchPlan.vehicle_id``).
+        route: its edges.
+        s_conflict_m: its conflict point along its route [m] (``xi = s - this``).
+    """
+
+    vehicle_id: str
+    route: tuple[str, ...]
+    s_conflict_m: float
+
+
+@dataclass(frozen=True)
 class Scene:
     """The roads a plan is drawn on.
 
@@ -53,6 +71,7 @@ class Scene:
         ego_s_conflict_m: the AV's conflict point along its route [m] (``xi = s - this``).
         human_s_conflict_m: the HV's (``None`` without HV) [m].
         kind: the conflict kind (``driver_type``, ``crossing``, ``traffic_light``).
+        humans: every HV's road, for plans over several HVs (empty: draw ``hv`` only).
     """
 
     network_file: Path
@@ -61,6 +80,7 @@ class Scene:
     ego_s_conflict_m: float
     human_s_conflict_m: float | None
     kind: str
+    humans: tuple[HumanRoad, ...] = ()
 
     @classmethod
     def from_header(cls, header: Mapping[str, Any]) -> Scene:
@@ -77,6 +97,10 @@ class Scene:
                 else float(header["human_s_conflict_m"])
             ),
             kind=str(header["kind"]),
+            humans=tuple(
+                HumanRoad(str(h["id"]), tuple(h["route"]), float(h["s_conflict_m"]))
+                for h in header.get("humans") or ()
+            ),
         )
 
     @property
@@ -95,6 +119,17 @@ class Scene:
             raise ValueError("the scene has no HV")
         s = np.asarray(xi_m, dtype=float) + self.human_s_conflict_m
         return route_xy(self.network_file, self.human_route, s, offset_m)
+
+    def road_of(self, vehicle_id: str) -> HumanRoad | None:
+        """The road of the HV the plans call ``vehicle_id`` (``None``: not in the scene)."""
+        return next((road for road in self.humans if road.vehicle_id == vehicle_id), None)
+
+    def road_xy(
+        self, road: HumanRoad, xi_m: Sequence[float] | np.ndarray, offset_m: float = 0.0
+    ) -> np.ndarray:
+        """Network coordinates ``(n, 2)`` [m] of positions ``xi`` [m] of one HV of several."""
+        s = np.asarray(xi_m, dtype=float) + road.s_conflict_m
+        return route_xy(self.network_file, road.route, s, offset_m)
 
     def view_box(self, before_m: float = 130.0, after_m: float = 70.0) -> tuple[float, ...]:
         """``(x_min, y_min, x_max, y_max)`` [m] around the conflict: each route from
@@ -175,6 +210,29 @@ def belief_text(plan: Plan, who: str) -> str:
     return f"{who} belief: {parts}"
 
 
+def human_belief_text(plan: Plan, vehicle_id: str) -> str:
+    """One HV's mode belief in a plan over several HVs: each of its policies' probability
+    summed over the branches (the joint scenarios) it has that policy in."""
+    marginal: dict[str, float] = {}
+    for branch in plan.branches:
+        for human in branch.humans:
+            if human.vehicle_id == vehicle_id:
+                marginal[human.policy] = marginal.get(human.policy, 0.0) + branch.probability
+    if len(marginal) == 1:
+        return f"{vehicle_id}: {next(iter(marginal))} (known)"
+    return f"{vehicle_id}: " + " ".join(f"{p} {q:.2f}" for p, q in marginal.items())
+
+
+def _roads(scene: Scene, branch: BranchPlan) -> list[tuple[HumanBranchPlan, HumanRoad]]:
+    """The branch's HVs on the network whose road the scene knows, with that road."""
+    roads = []
+    for human in branch.humans:
+        road = scene.road_of(human.vehicle_id)
+        if human.present and road is not None:
+            roads.append((human, road))
+    return roads
+
+
 def branch_text(policy: str, probability: float, order: str) -> str:
     """A branch's label: policy, probability and the AV's order."""
     text = f"{policy} P={probability:.2f}"
@@ -228,13 +286,34 @@ def tree_drawing(
                 branch_text(branch.policy, branch.probability, branch.order),
             )
         )
-        if branch.hv is not None and scene.human_route is not None:
+        roads = _roads(scene, branch)
+        for k, (human, road) in enumerate(roads):
+            along = partial(scene.road_xy, road)  # (xi, offset) -> (n, 2)
+            drawing.lines.append(
+                Line(
+                    f"hv.{j}.{k}",
+                    along(human.trajectory.xi_m, -offset),
+                    rgb,
+                    width,
+                    "hv",
+                    human.policy,
+                    branch.probability,
+                )
+            )
+            drawing.marks += _dots(f"hv.{j}.{k}", human.trajectory, along, -offset, rgb)
+        if not roads and branch.hv is not None and scene.human_route is not None:
             hv_xy = scene.human_xy(branch.hv.xi_m, -offset)
             drawing.lines.append(
                 Line(f"hv.{j}", hv_xy, rgb, width, "hv", branch.policy, branch.probability)
             )
             drawing.marks += _dots(f"hv.{j}", branch.hv, scene.human_xy, -offset, rgb)
-    belief = belief_text(plan, scene.decider)
+    several = bool(plan.branches) and bool(_roads(scene, plan.branches[0]))
+    if several:  # one label per HV, at the HV: its policies' probabilities
+        for k, (human, road) in enumerate(_roads(scene, plan.branches[0])):
+            x, y = scene.road_xy(road, human.trajectory.xi_m[:1], -LABEL_OFFSET_M)[0]
+            text = human_belief_text(plan, human.vehicle_id)
+            drawing.marks.append(Mark(f"belief.{k}", float(x), float(y), (0, 0, 0), 0.5, text))
+    belief = "" if several else belief_text(plan, scene.decider)
     if belief:
         hv = next((b.hv for b in plan.branches if b.hv is not None), None)
         if hv is not None and scene.human_route is not None:
