@@ -100,6 +100,12 @@ def flows_table(results: StudyResults) -> pd.DataFrame:
                 "served": float(group["traffic_served"].map(_count).mean()),
                 "in_area_max": int(pd.to_numeric(group["traffic_in_area_max"]).max()),
                 "unplanned_max": int(pd.to_numeric(group["traffic_unplanned_max"]).max()),
+                # (studies run before it was counted have no column: nan, shown "-")
+                "unshielded_max": (
+                    float(pd.to_numeric(group["traffic_unshielded_max"]).max())
+                    if "traffic_unshielded_max" in group
+                    else math.nan
+                ),
                 "traffic_time_loss_s": float(group["traffic_time_loss_s"].mean()),
                 "loss_vs_idm": traffic.get(key, (math.nan, math.nan))[0],
                 "loss_vs_idm_ci95": traffic.get(key, (math.nan, math.nan))[1],
@@ -139,7 +145,8 @@ def markdown(table: pd.DataFrame) -> str:
     lines = [
         "| planner | demand | n (failed) | collisions: AV-HV / HV-HV / SUMO's (after) | "
         "min gap [m] | cost | vs branch | travel [s] | solve median / p95 / max [ms] | "
-        "cuts / fallbacks per 100 cycles | taken per episode | in areas (unplanned), most | "
+        "cuts / fallbacks per 100 cycles | taken per episode | "
+        "in areas (unplanned / none held ahead), most | "
         "traffic timeLoss [s] | vs idm |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
@@ -154,6 +161,7 @@ def markdown(table: pd.DataFrame) -> str:
             if r["variant"] == TRAFFIC_REFERENCE
             else signed_pm(r["loss_vs_idm"], r["loss_vs_idm_ci95"])
         )
+        unshielded = "-" if math.isnan(r["unshielded_max"]) else f"{r['unshielded_max']:.0f}"
         travel = f"{r['travel_s']:.1f}" + (f" ({r['no_travel']} never)" if r["no_travel"] else "")
         lines.append(
             f"| {r['variant']} | {r['demand']} | {r['episodes']} ({r['failed']}) | "
@@ -162,7 +170,7 @@ def markdown(table: pd.DataFrame) -> str:
             f"{r['cost']:.1f} ± {r['cost_ci95']:.1f} | {vs_branch} | {travel} | "
             f"{r['solve_ms_median']:.1f} / {r['solve_ms_p95']:.0f} / {r['solve_ms_max']:.0f} | "
             f"{r['deadline_cuts_per_100']:.1f} / {r['fallbacks_per_100']:.1f} | "
-            f"{r['served']:.1f} | {r['in_area_max']} ({r['unplanned_max']}) | "
+            f"{r['served']:.1f} | {r['in_area_max']} ({r['unplanned_max']} / {unshielded}) | "
             f"{r['traffic_time_loss_s']:.0f} | {vs_idm} |"
         )
     return "\n".join(lines)

@@ -807,6 +807,7 @@ class _Loop:
                 ],
                 # most vehicles at once in a place's area that no place held
                 "unplanned_max": self.places.unplanned_max,
+                "unshielded_max": self.places.unshielded_max,
                 # most vehicles at once in the areas of the places near the AV, held or not
                 "in_area_max": self.places.in_area_max,
             }

@@ -18,7 +18,11 @@ odometer, exactly like the HVs the scenario departs itself.
 Vehicles that match an active place's source, are inside its area and are not held by
 any place (every place of that route busy) are *unplanned*: the AV does not plan against
 them. They are counted every step (``unplanned_max`` in the summary), so a scenario with
-too few places shows it.
+too few places shows it. Relevance is order along the lane: a place takes the vehicle
+nearest its conflict, so an unplanned vehicle is normally behind a held one that has not
+entered the zone yet, and cannot reach the conflict before it (one lane per approach).
+Unplanned vehicles with no such vehicle ahead of them — they could reach the conflict
+first, the AV does not see them — are counted apart (``unshielded_max``: most at once).
 """
 
 from __future__ import annotations
@@ -136,6 +140,9 @@ class TrafficPlaces:
             self.places[human.index] = _Place(human, starts, lanes)
         self._taken: set[str] = set()  # every vehicle a place ever held
         self.unplanned_max = 0
+        self.unshielded_max = 0
+        self.unplanned_now: set[str] = set()  # this step's unplanned vehicles
+        self.unshielded_now: set[str] = set()  # ... with no held vehicle ahead of them
         self.in_area_max = 0
 
     def __contains__(self, index: int) -> bool:
@@ -209,6 +216,32 @@ class TrafficPlaces:
         }
         self.unplanned_max = max(self.unplanned_max, len(unplanned))
         self.in_area_max = max(self.in_area_max, len(unplanned) + len(occupants))
+        self.unplanned_now = unplanned
+        self.unshielded_now = self._unshielded(sim, candidates, unplanned) if unplanned else set()
+        self.unshielded_max = max(self.unshielded_max, len(self.unshielded_now))
+
+    def _unshielded(
+        self,
+        sim: SumoSession,
+        candidates: dict[int, list[tuple[float, str, float, float]]],
+        unplanned: set[str],
+    ) -> set[str]:
+        """The unplanned vehicles with no held vehicle ahead of them on their route that
+        has not yet entered its zone: the ones that could reach the conflict before any
+        vehicle the AV plans against (a single lane: a vehicle behind a held one cannot)."""
+        fronts: dict[tuple[str, ...], list[float]] = {}  # route -> held ones before the zone
+        for index, place in self.places.items():
+            state = self.state(sim, index)
+            if state is not None and state[0] <= 0.0:
+                route = tuple(place.human.settings.route)
+                fronts.setdefault(route, []).append(state[0] + place.human.conflict.s_conflict_m)
+        exposed = set()
+        for index, options in candidates.items():
+            ahead = fronts.get(tuple(self.places[index].human.settings.route), [])
+            for _, vehicle_id, s, _ in options:
+                if vehicle_id in unplanned and not any(front > s for front in ahead):
+                    exposed.add(vehicle_id)
+        return exposed
 
     def release_all(self, sim: SumoSession, t: float) -> None:
         """Every held vehicle back to SUMO (the window ended)."""

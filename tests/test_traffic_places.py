@@ -131,6 +131,7 @@ def test_place_positions_follow_sumo_and_vehicles_go_back_past_the_zone() -> Non
     near_c = scenario.humans[0].ego_conflict.s_conflict_m - 20.0  # the AV near column C
     paths = {h.index: route_path(scenario.network_file, h.settings.route) for h in scenario.humans}
     checked = 0
+    counted = {True: 0, False: 0}  # unplanned vehicle-steps, shielded or not
     released: list[str] = []
     with SumoSession(run) as sim:
         for k in range(600):
@@ -149,6 +150,12 @@ def test_place_positions_follow_sumo_and_vehicles_go_back_past_the_zone() -> Non
                 human = scenario.humans[index]
                 assert state[0] + human.conflict.s_conflict_m == pytest.approx(truth, abs=TOL_M)
                 checked += 1
+            # an unplanned vehicle is shielded when SUMO's own leader chain ahead of it
+            # holds a vehicle a place holds that has not entered its zone yet
+            for vehicle_id in places.unplanned_now:
+                shielded = _held_ahead(sim, places, vehicle_id)
+                assert shielded != (vehicle_id in places.unshielded_now), (k, vehicle_id)
+                counted[shielded] += 1
             for served in places.served():
                 if served.released_s is not None and served.vehicle_id not in released:
                     released.append(served.vehicle_id)
@@ -157,11 +164,32 @@ def test_place_positions_follow_sumo_and_vehicles_go_back_past_the_zone() -> Non
                         assert mode == SPEED_MODE_DEFAULT
     assert checked > 100
     assert released  # some went back to SUMO past their zone
+    assert counted[True] > 0  # vehicles queued behind held ones: not counted as exposed
+    assert (places.unshielded_max > 0) == (counted[False] > 0)
     # only column C's places were active: every vehicle taken came from C's flows
     served = places.served()
     assert served and all(s.vehicle_id.split(".")[0] in ("south_C", "north_C") for s in served)
     # two places per approach: a vehicle and the one behind it, nearest first
     assert {s.place for s in served} <= {h.vehicle_id for h in scenario.humans[:4]}
+
+
+def _held_ahead(sim: SumoSession, places: TrafficPlaces, vehicle_id: str) -> bool:
+    """SUMO's leaders of ``vehicle_id`` (up to 10 ahead) include a held vehicle that has
+    not entered its zone."""
+    before_zone = {
+        places.occupant(i).vehicle_id  # type: ignore[union-attr]
+        for i in places.places
+        if (state := places.state(sim, i)) is not None and state[0] <= 0.0
+    }
+    current = vehicle_id
+    for _ in range(10):
+        leader = sim.api.vehicle.getLeader(current, 300.0)
+        if not leader or not leader[0]:
+            return False
+        current = leader[0]
+        if current in before_zone:
+            return True
+    return False
 
 
 # -- the joint planner's rules -------------------------------------------------------------
