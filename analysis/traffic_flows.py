@@ -5,15 +5,16 @@ or ``traffic_flows_density``)::
 
     python analysis/traffic_flows.py runs/safety_traffic_flows
 
-Prints a Markdown table, one row per planner variant (and demand, ``sumo.options``'
-``--scale``, where the study varies it): finished episodes (and failed ones), collisions
+Prints a Markdown table, one row per planner variant (and demand, ``sumo.traffic_scale``,
+where the study varies it): finished episodes (and failed ones), collisions
 (ours: the AV within the zone margin of a place's vehicle, two HVs overlapping; SUMO's,
 in the window; SUMO's after it, when SUMO's drivers finish the trips), the smallest
 gap, the mean closed-loop cost with its paired difference from Branch (same seeds), the
 AV's travel time past the first junction, solve times (median of the episodes' medians,
 the largest p95, the largest cycle), deadline cuts and fallbacks per 100 cycles, the
 vehicles the places took per episode, the most vehicles at once in the active places'
-areas and of them the most not held by a place (``unplanned``), and the whole traffic's
+areas and of them the most not held by a place (``unplanned``) and the most with no
+held vehicle ahead of them before the zone (``unshielded``), and the whole traffic's
 summed timeLoss (every vehicle but the AV: which vehicles become deciding HVs depends on
 the AV, so the roles are summed) with its paired difference from IDM.
 """
@@ -39,19 +40,17 @@ from sumo_branch.study.report import (
 )
 from sumo_branch.study.tables import StudyResults
 
-DEMAND_KEY = "sumo.options"
+DEMAND_KEY = "sumo.traffic_scale"
 COST_REFERENCE = "branch"
 TRAFFIC_REFERENCE = "idm"
 
 
-def _demand(options: object) -> str:
-    """``x<scale>`` of a ``sumo.options`` value (``x1``: as shipped)."""
-    if isinstance(options, str):
-        options = options.strip("[]").replace('"', "").replace("'", "").split(",")
-    words = [str(w).strip() for w in (options or []) if str(w).strip()]
-    if "--scale" in words:
-        return f"x{words[words.index('--scale') + 1]}"
-    return "x1"
+def _demand(scale: object) -> str:
+    """``x<scale>`` of a ``sumo.traffic_scale`` value (``x1``: as shipped)."""
+    try:
+        return f"x{float(scale):g}"  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return "x1"
 
 
 def flows_table(results: StudyResults) -> pd.DataFrame:

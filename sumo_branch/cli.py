@@ -381,6 +381,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if sumo_args and args.command != "run":
         print("sumo-branch: SUMO options after -- are only taken by 'run'", file=sys.stderr)
         return EXIT_USAGE
+    from .scenario import refuse_global_scale
+
+    try:
+        refuse_global_scale(sumo_args)
+    except ValueError as err:
+        print(f"sumo-branch: options after --: {err}", file=sys.stderr)
+        return EXIT_USAGE
     from .scenario import ScenarioError
     from .sumo.binaries import SumoNotFoundError
     from .sumo.session import SumoError

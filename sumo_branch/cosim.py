@@ -223,6 +223,7 @@ def run_episode(
                 *(viewer.sumo_args(sumo_args) if viewer is not None else ()),
                 *sumo_args,
             ),
+            traffic_scale=settings.sumo.traffic_scale,
         )
         loop = _Loop(scenario, planner, u_decisions, _shown(viewer, on_plan), seed)
         with SumoSession(run) as sim:

@@ -53,6 +53,16 @@ _NOT_INITIAL = ("seed", "step_s", "duration_s")
 _MAX_CORNER_KEYS = 10
 
 
+def refuse_global_scale(options: Sequence[str]) -> None:
+    """Raise ``ValueError`` when SUMO options hold ``--scale``: it would clone the
+    scenario's own AV and HVs too (``ego.1`` departing inside ``ego``)."""
+    if any(option == "--scale" or option.startswith("--scale=") for option in options):
+        raise ValueError(
+            "--scale multiplies every vehicle, the AV and the HVs too (SUMO clones 'ego' as "
+            "'ego.1'); scale the route files' traffic with [sumo] traffic_scale instead"
+        )
+
+
 class SumoSettings(_Settings):
     """SUMO options of the scenario.
 
@@ -66,12 +76,23 @@ class SumoSettings(_Settings):
             cost and the safety checks stay those of the window.
         trip_cap_s: at most this long after the window [s]; a trip unfinished then is
             written with ``arrival = -1`` and counted (``trips_unfinished``).
+        traffic_scale: demand factor of the route files' traffic (``additional_routes``),
+            SUMO's ``--scale`` applied to their vehicle types only (each one's ``scale``,
+            set when SUMO starts): the scenario's AV and HVs are never scaled. SUMO's
+            own ``--scale`` is refused: it clones every vehicle, ``ego`` as ``ego.1``.
     """
 
     options: list[str] = Field(default_factory=list)
     additional_routes: list[str] = Field(default_factory=list)
     complete_trips: bool = True
     trip_cap_s: Annotated[float, Field(ge=0.0, le=3600.0)] = 120.0
+    traffic_scale: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
+
+    @field_validator("options")
+    @classmethod
+    def _no_global_scale(cls, options: list[str]) -> list[str]:
+        refuse_global_scale(options)
+        return options
 
 
 class EgoSettings(_Settings):

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from sumo_branch.cosim import run_episode
+from sumo_branch.cli import main
+from sumo_branch.cosim import _controlled_vehicles, run_episode
 from sumo_branch.planners.base import HumanObservation, Observation, VehicleState
 from sumo_branch.planners.clusters import ClusteredPlanner, clusters
 from sumo_branch.planners.mpc.joint_planner import JointTreeMpcPlanner
@@ -21,6 +22,7 @@ from sumo_branch.planners.mpc.variants import CONFIGS
 from sumo_branch.planners.registry import make_planner
 from sumo_branch.scenario import SCENARIOS_DIR, ScenarioError, load_scenario
 from sumo_branch.sumo.geometry import route_path
+from sumo_branch.sumo.routes import write_route_file
 from sumo_branch.sumo.session import SPEED_MODE_DEFAULT, SumoRun, SumoSession
 from sumo_branch.traffic_places import TrafficPlaces, traffic_draw
 
@@ -276,3 +278,44 @@ def test_branch_mpc_crosses_the_flows_of_column_c_without_collision() -> None:
     # what it did not plan against is counted, and fits within the vehicles seen
     traffic = summary["traffic"]
     assert 0 <= traffic["unplanned_max"] <= traffic["in_area_max"]
+
+
+# -- demand ----------------------------------------------------------------------------------
+def _departed(run: SumoRun, steps: int = 600) -> list[str]:
+    departed: list[str] = []
+    with SumoSession(run) as sim:
+        for _ in range(steps):
+            sim.step()
+            departed += list(sim.api.simulation.getDepartedIDList())
+    return departed
+
+
+@pytest.mark.sumo
+def test_traffic_scale_scales_the_route_files_traffic_and_not_the_av(tmp_path: Path) -> None:
+    scenario = _flows()
+    ours = write_route_file(tmp_path / "ours.rou.xml", _controlled_vehicles(scenario))
+    base = SumoRun(
+        net_file=scenario.network_file,
+        route_files=(ours, *scenario.additional_routes),
+        step_s=0.1,
+        seed=3,
+        end_s=61.0,
+    )
+    shipped = _departed(base)
+    scaled = _departed(replace(base, traffic_scale=2.0))
+    cloned = _departed(replace(base, extra_args=("--scale", "2")))
+    mine = {v.vehicle_id for v in _controlled_vehicles(scenario)}
+    assert mine <= set(shipped) and mine <= set(scaled)
+    # SUMO's --scale clones ours too ("ego.1"); traffic_scale does not, and otherwise
+    # inserts exactly the vehicles --scale inserts
+    assert {f"{v}.1" for v in mine} <= set(cloned)
+    assert not any(d.split(".")[0] in mine for d in scaled if d not in mine)
+    assert sorted(scaled) == sorted(d for d in cloned if d.split(".")[0] not in mine or d in mine)
+    traffic = [d for d in shipped if d not in mine]
+    assert 1.6 * len(traffic) < len(scaled) - len(mine) < 2.4 * len(traffic)
+
+
+def test_sumo_scale_is_refused_with_its_field(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match=r"sumo\.options.*traffic_scale"):
+        load_scenario("traffic_flows", **{"sumo.options": ["--scale", "2"]})
+    assert main(["run", "traffic_flows", "--", "--scale", "2"]) == 2

@@ -23,6 +23,7 @@ from types import ModuleType
 from typing import Any
 
 from .binaries import find_binary
+from .routes import CONTROLLED_TYPE
 
 SPEED_MODE_ALL_CHECKS_OFF = 32
 """Speed mode for the AV and the HV: bits 0-4 off (no safe-speed, accel, decel,
@@ -58,6 +59,9 @@ class SumoRun:
         output_prefix: ``--output-prefix`` for these outputs (one per run in parallel).
         gui: run ``sumo-gui`` through TraCI instead of libsumo.
         extra_args: further SUMO options, passed through as given (scenario, then CLI).
+        traffic_scale: demand factor of every vehicle type but ours (``controlled_*``),
+            set as each type's ``scale`` when SUMO starts (SUMO's ``--scale`` for the
+            route files' traffic only; 1: nothing set).
     """
 
     net_file: Path
@@ -69,6 +73,7 @@ class SumoRun:
     output_prefix: str = ""
     gui: bool = False
     extra_args: tuple[str, ...] = field(default_factory=tuple)
+    traffic_scale: float = 1.0
 
     def output_files(self) -> dict[str, Path]:
         """The SUMO output files this run writes, by kind."""
@@ -168,6 +173,12 @@ class SumoSession:
             except Exception as err:  # libsumo.TraCIException and friends
                 raise SumoError(f"SUMO did not start ({' '.join(command)}): {err}") from err
         self._api = api
+        if self.run.traffic_scale != 1.0:
+            # before the first step: SUMO takes a type's scale when it inserts a vehicle
+            # (the same vehicles as --scale gives, without cloning ours)
+            for type_id in api.vehicletype.getIDList():
+                if not type_id.startswith(CONTROLLED_TYPE):
+                    api.vehicletype.setScale(type_id, self.run.traffic_scale)
         return self
 
     def __exit__(self, *exc: object) -> None:
