@@ -302,6 +302,34 @@ def _write_outputs(
     return outputs
 
 
+def _held_beside(sim: SumoSession, vehicle_ids: list[str]) -> dict[str, str]:
+    """Of our vehicles standing inside one junction on different internal lanes into the
+    same lane, all but the one nearest its lane's end, each with that one: SUMO sees no
+    leader across two internal lanes, so released together they start side by side into
+    the one lane (merge_stream: the AV and the tail HV, both waiting at the merge point
+    when the window ends). These stay stopped until that one has left the junction."""
+    standing: dict[str, list[tuple[float, str]]] = {}  # next lane -> (distance left, id)
+    for vehicle_id in vehicle_ids:
+        edge, _, position = sim.vehicle_place(vehicle_id)
+        if not edge.startswith(":") or sim.api.vehicle.getSpeed(vehicle_id) > 0.5:
+            continue
+        lane = sim.api.vehicle.getLaneID(vehicle_id)
+        links = sim.api.lane.getLinks(lane)
+        if not links:
+            continue
+        left = sim.api.lane.getLength(lane) - position
+        standing.setdefault(str(links[0][0]), []).append((left, vehicle_id))
+    held: dict[str, str] = {}
+    for group in standing.values():
+        if len(group) > 1:
+            group.sort()
+            first = group[0][1]
+            for _, vehicle_id in group[1:]:
+                sim.set_speed(vehicle_id, 0.0)
+                held[vehicle_id] = first
+    return held
+
+
 class _Loop:
     """The state of one closed loop (kept out of ``run_episode`` for readability)."""
 
@@ -465,14 +493,19 @@ class _Loop:
         """After the window: every vehicle to SUMO's driver models until all have
         arrived, at most ``cap_s`` [s]; the light keeps the world's schedule."""
         self.places.release_all(sim, sim.time_s)
-        for vehicle_id in (
-            EGO_ID,
-            *(h.vehicle_id for h in self.humans if h.index not in self.places),
-        ):
-            sim.release(vehicle_id)
+        ours = [EGO_ID, *(h.vehicle_id for h in self.humans if h.index not in self.places)]
+        held = _held_beside(sim, [v for v in ours if v in sim.vehicle_ids()])
+        for vehicle_id in ours:
+            if vehicle_id not in held:
+                sim.release(vehicle_id)
         t = sim.time_s
         end_s = window_s + cap_s
         while sim.expected_vehicles() > 0 and t < end_s - 1e-9:
+            for vehicle_id, ahead in list(held.items()):
+                on_network = ahead in sim.vehicle_ids()
+                if not on_network or not sim.vehicle_place(ahead)[0].startswith(":"):
+                    sim.release(vehicle_id)  # the one beside it has left the junction
+                    del held[vehicle_id]
             if self.light is not None:
                 ego = sim.odometer(EGO_ID)
                 xi_a = (
