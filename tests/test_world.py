@@ -497,3 +497,56 @@ def test_the_av_does_not_enter_beside_an_hv(hv: tuple[float, float] | None, stop
         assert plan.u0_mps2 == 3.0 and "safety" not in plan.info
     # from a standstill one period at +3 m/s^2 does not commit it (0.14 m before)
     assert layer.plan(_merge_view(-0.2, 0.0, hv)).u0_mps2 == 3.0
+
+
+def _side_by_side_at_the_merge(hold: bool) -> tuple[dict[str, str], list[str]]:
+    """merge_stream's AV and tail HV standing side by side inside the merge junction (as
+    in its tailgater world's window end), handed back to SUMO: with ``hold`` the way the
+    loop does it (the one further from its lane's end held until the other has left the
+    junction), else both at once. Returns what was held and SUMO's colliding vehicles."""
+    from pathlib import Path
+    from tempfile import TemporaryDirectory
+
+    from sumo_branch.cosim import _controlled_vehicles, _held_beside
+    from sumo_branch.sumo.routes import write_route_file
+    from sumo_branch.sumo.session import SumoRun, SumoSession
+
+    scenario = load_scenario("merge_stream")
+    with TemporaryDirectory() as scratch:
+        routes = write_route_file(Path(scratch) / "v.rou.xml", _controlled_vehicles(scenario))
+        run = SumoRun(scenario.network_file, (routes,), 0.1, 0, 60.0)
+        with SumoSession(run) as sim:
+            sim.step()
+            for vehicle_id in sim.vehicle_ids():
+                if vehicle_id in ("ego", "human_3"):
+                    sim.take_control(vehicle_id)
+                else:
+                    sim.api.vehicle.remove(vehicle_id)
+            sim.api.vehicle.moveTo("ego", ":merge_0_0", 12.7)
+            sim.api.vehicle.moveTo("human_3", ":merge_1_0", 11.8)
+            for vehicle_id in ("ego", "human_3"):
+                sim.set_speed(vehicle_id, 0.0)
+            sim.step()
+            held = _held_beside(sim, ["ego", "human_3"]) if hold else {}
+            chosen = dict(held)
+            for vehicle_id in ("ego", "human_3"):
+                if vehicle_id not in held:
+                    sim.release(vehicle_id)
+            colliding: list[str] = []
+            for _ in range(60):
+                for vehicle_id, ahead in list(held.items()):
+                    if not sim.vehicle_place(ahead)[0].startswith(":"):
+                        sim.release(vehicle_id)
+                        del held[vehicle_id]
+                sim.step()
+                colliding += sim.colliding_vehicles()
+            return chosen, colliding
+
+
+@pytest.mark.sumo
+def test_a_pair_standing_side_by_side_in_a_junction_is_handed_back_one_at_a_time() -> None:
+    _, together = _side_by_side_at_the_merge(hold=False)
+    assert set(together) == {"ego", "human_3"}  # what the hand-back did before
+    held, one_at_a_time = _side_by_side_at_the_merge(hold=True)
+    assert held == {"human_3": "ego"}  # the AV is nearer its lane's end: it goes first
+    assert one_at_a_time == []
