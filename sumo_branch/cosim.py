@@ -330,6 +330,16 @@ def _held_beside(sim: SumoSession, vehicle_ids: list[str]) -> dict[str, str]:
     return held
 
 
+def release_when_clear(sim: SumoSession, held: dict[str, str]) -> None:
+    """Release each vehicle of :func:`_held_beside` whose one beside it has left the
+    junction (or the network); ``held`` loses them."""
+    for vehicle_id, ahead in list(held.items()):
+        on_network = ahead in sim.vehicle_ids()
+        if not on_network or not sim.vehicle_place(ahead)[0].startswith(":"):
+            sim.release(vehicle_id)
+            del held[vehicle_id]
+
+
 class _Loop:
     """The state of one closed loop (kept out of ``run_episode`` for readability)."""
 
@@ -501,11 +511,7 @@ class _Loop:
         t = sim.time_s
         end_s = window_s + cap_s
         while sim.expected_vehicles() > 0 and t < end_s - 1e-9:
-            for vehicle_id, ahead in list(held.items()):
-                on_network = ahead in sim.vehicle_ids()
-                if not on_network or not sim.vehicle_place(ahead)[0].startswith(":"):
-                    sim.release(vehicle_id)  # the one beside it has left the junction
-                    del held[vehicle_id]
+            release_when_clear(sim, held)
             if self.light is not None:
                 ego = sim.odometer(EGO_ID)
                 xi_a = (

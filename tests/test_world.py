@@ -507,7 +507,7 @@ def _side_by_side_at_the_merge(hold: bool) -> tuple[dict[str, str], list[str]]:
     from pathlib import Path
     from tempfile import TemporaryDirectory
 
-    from sumo_branch.cosim import _controlled_vehicles, _held_beside
+    from sumo_branch.cosim import _controlled_vehicles, _held_beside, release_when_clear
     from sumo_branch.sumo.routes import write_route_file
     from sumo_branch.sumo.session import SumoRun, SumoSession
 
@@ -534,10 +534,7 @@ def _side_by_side_at_the_merge(hold: bool) -> tuple[dict[str, str], list[str]]:
                     sim.release(vehicle_id)
             colliding: list[str] = []
             for _ in range(60):
-                for vehicle_id, ahead in list(held.items()):
-                    if not sim.vehicle_place(ahead)[0].startswith(":"):
-                        sim.release(vehicle_id)
-                        del held[vehicle_id]
+                release_when_clear(sim, held)
                 sim.step()
                 colliding += sim.colliding_vehicles()
             return chosen, colliding

@@ -307,9 +307,10 @@ def tree_drawing(
                 Line(f"hv.{j}", hv_xy, rgb, width, "hv", branch.policy, branch.probability)
             )
             drawing.marks += _dots(f"hv.{j}", branch.hv, scene.human_xy, -offset, rgb)
-    several = bool(plan.branches) and bool(_roads(scene, plan.branches[0]))
+    first_roads = _roads(scene, plan.branches[0]) if plan.branches else []
+    several = bool(first_roads)
     if several:  # one label per HV, at the HV: its policies' probabilities
-        for k, (human, road) in enumerate(_roads(scene, plan.branches[0])):
+        for k, (human, road) in enumerate(first_roads):
             x, y = scene.road_xy(road, human.trajectory.xi_m[:1], -LABEL_OFFSET_M)[0]
             text = human_belief_text(plan, human.vehicle_id)
             drawing.marks.append(Mark(f"belief.{k}", float(x), float(y), (0, 0, 0), 0.5, text))
