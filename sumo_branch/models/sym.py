@@ -17,16 +17,27 @@ _SYMBOLIC = (ca.SX, ca.MX, ca.DM)
 
 def is_symbolic(*values: object) -> bool:
     """True if any value is a CasADi expression (SX, MX or DM)."""
-    return any(isinstance(v, _SYMBOLIC) for v in values)
+    for value in values:  # noqa: SIM110 (a loop, not any(...): it runs in every rollout step)
+        if isinstance(value, _SYMBOLIC):
+            return True
+    return False
+
+
+# The float paths below come first: the pruning and the simulator call these on Python
+# floats at every step, where the type dispatch was most of their time.
 
 
 def fmax(a: Scalar, b: Scalar) -> Scalar:
     """Element-wise maximum."""
+    if type(a) is float and type(b) is float:
+        return max(a, b)
     return ca.fmax(a, b) if is_symbolic(a, b) else max(float(a), float(b))
 
 
 def fmin(a: Scalar, b: Scalar) -> Scalar:
     """Element-wise minimum."""
+    if type(a) is float and type(b) is float:
+        return min(a, b)
     return ca.fmin(a, b) if is_symbolic(a, b) else min(float(a), float(b))
 
 

@@ -353,11 +353,7 @@ class _Quadratic:
         # always be satisfied and are dropped.
         self.active = np.diag(hessian) > 0.0
         h = hessian[np.ix_(self.active, self.active)]
-        # the inverse by CasADi's LAPACK (single-threaded, unlike NumPy's on a busy host)
-        self.inverse = np.asarray(
-            ca.solve(ca.DM(h), ca.DM.eye(h.shape[0]), "lapackqr"), dtype=float
-        )
-        self.inverse = 0.5 * (self.inverse + self.inverse.T)
+        self.inverse = _symmetric_inverse(h)
         g = gradient[self.active]
         self.z0 = -(self.inverse @ g)
         self._blocks: dict[tuple[int, str], tuple[Any, ...]] = {}
@@ -431,6 +427,29 @@ class _Quadratic:
             violation = np.maximum(0.0, b_l - a_l @ z)
             extra = max(extra, float(np.min(violation * violation / (2.0 * curvature))))
         return extra
+
+
+#: Inverses of the bounds' Hessians already computed, by the Hessian's bytes: the
+#: Hessian depends only on the tree's ties and weights and the cost weights, which stay
+#: the same over many cycles, and each inverse cost ~0.5 ms (most of it CasADi's
+#: conversion of the matrix).
+_INVERSES: dict[tuple[tuple[int, ...], bytes], np.ndarray] = {}
+_INVERSES_MAX = 256
+
+
+def _symmetric_inverse(h: np.ndarray) -> np.ndarray:
+    """``H^-1`` made exactly symmetric, by CasADi's LAPACK QR (single-threaded, unlike
+    NumPy's on a busy host); computed once per distinct ``H`` (a read-only array)."""
+    key = (h.shape, np.ascontiguousarray(h).tobytes())
+    inverse = _INVERSES.get(key)
+    if inverse is None:
+        inverse = np.asarray(ca.solve(ca.DM(h), ca.DM.eye(h.shape[0]), "lapackqr"), dtype=float)
+        inverse = 0.5 * (inverse + inverse.T)
+        inverse.flags.writeable = False
+        if len(_INVERSES) >= _INVERSES_MAX:
+            _INVERSES.pop(next(iter(_INVERSES)))
+        _INVERSES[key] = inverse
+    return inverse
 
 
 def _dual_ascent(gram: np.ndarray, residual: np.ndarray) -> Iterator[np.ndarray]:

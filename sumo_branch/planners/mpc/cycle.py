@@ -14,7 +14,7 @@ from enum import Enum
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    import casadi as ca
+    import numpy as np
 
     from ...tree import ScenarioTree
     from .parameters import CycleParameters
@@ -38,7 +38,7 @@ class Cycle:
     values: CycleParameters
     combinations: list[Orders]
     human_present: bool
-    p: ca.DM
+    p: np.ndarray
 
 
 class SolverRoute(Enum):

@@ -53,6 +53,7 @@ from ...models.cost import CostWeights, stage_cost
 from ...models.humans import DriverParams, HumanPolicy, PolicyKind, av_leads, policy_acceleration
 from ...models.vehicle import step
 from ...scenario import Scenario
+from .numeric import NumericFunction
 from .problem import (
     RELAX_M,
     SAFETY_MARGIN_M,
@@ -271,7 +272,7 @@ class JointProblem:
         lbg = np.where(eq, 0.0, -np.inf)
         ubg = np.zeros(self.n_g)
         lbx, ubx = self._variable_bounds()
-        self.bounds = tuple(ca.DM(b) for b in (lbx, ubx, lbg, ubg))
+        self.bounds = (lbx, ubx, lbg, ubg)
         self._lower = np.concatenate([lbg, lbx])
         self._upper = np.concatenate([ubg, ubx])
 
@@ -288,15 +289,15 @@ class JointProblem:
             column_cost,
         ]
         self._report_shapes = [(r.shape[0], r.shape[1]) for r in outputs]
-        self._report = ca.Function(
-            "joint_report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in outputs])]
+        self._report = NumericFunction(
+            ca.Function("joint_report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in outputs])])
         )
-        self._constraints = ca.Function("joint_g", [x, pvec], [g])
-        self._objective = ca.Function("joint_f", [x, pvec], [objective])
-        self._rollout = self._build_rollout(p, pvec)
+        self._constraints = NumericFunction(ca.Function("joint_g", [x, pvec], [g]))
+        self._objective = NumericFunction(ca.Function("joint_f", [x, pvec], [objective]))
+        self._rollout = NumericFunction(self._build_rollout(p, pvec))
         index = np.arange(self.n_x).reshape(n, self.stage_size)
         self._w_index = index[:, :s_n]
-        self._solvers: dict[str, ca.Function] = {}
+        self._solvers: dict[str, NumericFunction] = {}
 
     # -- parameters ---------------------------------------------------------------------
     def layout(self) -> tuple[tuple[str, int, int], ...]:
@@ -528,11 +529,11 @@ class JointProblem:
         )
 
     # -- use ----------------------------------------------------------------------------
-    def rollout(self, w: np.ndarray, p: np.ndarray) -> ca.DM:
+    def rollout(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A primal guess from free inputs ``w`` ``(N, S)``."""
-        return self._rollout(w, p)
+        return self._rollout(w, p)[0]
 
-    def solver(self, method: str) -> ca.Function:
+    def solver(self, method: str) -> NumericFunction:
         """The ``nlpsol`` of a route (``sqp``: Gauss-Newton SQP with HPIPM; ``sqp_quick``:
         the same with the short iteration limit; ``ipopt``), made on first use."""
         if method not in self._solvers:
@@ -552,7 +553,7 @@ class JointProblem:
 
     def solve(self, p: np.ndarray, x0: Any, method: str = SQP) -> NlpResult:
         """Solve from a primal guess, then our own feasibility check."""
-        result = solve(self.solver(method), method, ca.DM(x0), ca.DM(p), self.bounds)
+        result = solve(self.solver(method), method, x0, p, self.bounds)
         if result.success:
             result = result.checked(self.violation(result.x, p), self.settings.feasibility_tol)
         return result
@@ -563,11 +564,11 @@ class JointProblem:
 
     def objective(self, x: Any, p: Any) -> float:
         """The objective at a primal point."""
-        return float(self._objective(x, p))
+        return float(self._objective(x, p)[0][0])
 
     def predict(self, x: np.ndarray, p: np.ndarray) -> JointPrediction:
         """The trajectories and costs at a primal point."""
-        out = split_report(self._report(x, p), self._report_shapes)
+        out = split_report(self._report(x, p)[0], self._report_shapes)
         return JointPrediction(
             u=out[0],
             xi_a=out[1],

@@ -64,7 +64,6 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from ...kinds.safety import Vehicle
@@ -179,7 +178,7 @@ class TreeMpcPlanner:
         # the free inputs of a solve the deadline stopped (finite budgets only)
         self._stopped: dict[Orders, tuple[float, np.ndarray]] = {}
         # the multipliers of each problem's last solution (key: orders, realised column)
-        self._duals: dict[tuple[Orders, int | None], tuple[ca.DM, ca.DM]] = {}
+        self._duals: dict[tuple[Orders, int | None], tuple[np.ndarray, np.ndarray]] = {}
         self._failed: set[Orders] = set()
         self._best_orders: Orders | None = None
         self._costs: dict[Orders, float] = {}
@@ -312,11 +311,12 @@ class TreeMpcPlanner:
 
     def problem(self, orders: Orders) -> TreeProblem:
         """The tree problem of a combination (built on first use, shared per process)."""
-        return tree_problem(self.spec, orders, self.solver_settings)
+        return tree_problem(self.spec, orders, self.solver_settings.for_problems())
 
     def _reduced(self, orders: Orders, realised: int) -> TreeProblem:
         """The one-branch problem of the realised branch's order in ``orders``."""
-        return tree_problem(self.spec.single(realised), (orders[realised],), self.solver_settings)
+        settings = self.solver_settings.for_problems()
+        return tree_problem(self.spec.single(realised), (orders[realised],), settings)
 
     def _solve_all(
         self, observation: Observation, cycle: Cycle
@@ -345,6 +345,7 @@ class TreeMpcPlanner:
             entries[orders] = CombinationRecord(orders, f"pruned: {reason}")
             self._warm.pop(orders, None)
             self._stopped.pop(orders, None)
+        contenders = self._drop_equivalent(contenders, cycle, relaxations, entries)
         bound = CombinationBounds(self.spec, cycle.tree, cycle.values, relaxations)
         queue = list(contenders)
         if self._best_orders in queue:
@@ -430,6 +431,32 @@ class TreeMpcPlanner:
                 self._costs.pop(orders, None)
         self._best_orders = None if best is None else best.orders
         return best, [entries[orders] for orders in cycle.combinations]
+
+    def _drop_equivalent(
+        self,
+        contenders: list[Orders],
+        cycle: Cycle,
+        relaxations: OrderRelaxations,
+        entries: dict[Orders, CombinationRecord],
+    ) -> list[Orders]:
+        """Once the branch is known, one contender when no order of it can matter.
+
+        The combinations then differ only in the realised branch's order; when no row of
+        any of them can bind (:meth:`~.pruning.OrderRelaxations.inactive`, e.g. both
+        vehicles past the crossing) their problems are the same, and only last cycle's
+        best (else the first) is solved. The others are recorded as pruned.
+        """
+        realised = cycle.tree.realised
+        if realised is None or len(contenders) < 2 or not self.solver_settings.drop_equivalent:
+            return contenders
+        if not all(relaxations.inactive(realised, orders[realised]) for orders in contenders):
+            return contenders
+        kept = self._best_orders if self._best_orders in contenders else contenders[0]
+        for orders in contenders:
+            if orders != kept:
+                status = f"pruned: the same problem as {'/'.join(kept)} (no row can bind)"
+                entries[orders] = CombinationRecord(orders, status)
+        return [kept]
 
     def _second_try(
         self,
@@ -534,10 +561,7 @@ class TreeMpcPlanner:
             problem, p, column = self.problem(orders), cycle.p, None
         else:
             problem = self._reduced(orders, realised)
-            p, column = (
-                ca.DM(problem.pack_parameters(cycle.values.single(realised))),
-                realised,
-            )
+            p, column = problem.pack_parameters(cycle.values.single(realised)), realised
         guesses = list(self._guesses(orders, observation.t_s, cycle.tree.k_known))
         plan = self._attempts(
             orders, guesses, cycle.tree.from_model, whole_tree=column is None, route=route
@@ -579,6 +603,15 @@ class TreeMpcPlanner:
             if result.success:
                 break
         assert result is not None
+        sqp_first = result.method in (SQP, SQP_QUICK)
+        if result.success and attempts == 1 and column is None and sqp_first:
+            second = self._unnudged_try(orders, observation, problem, p, duals)
+            if second is not None:
+                attempts += 1
+                iterations += second.iterations
+                elapsed += second.solve_ms
+                if second.success and second.f < result.f:
+                    result = second
         if result.method == IPOPT and not result.success:
             self._ipopt_failed.add(orders)
         entry = CombinationRecord(
@@ -593,13 +626,51 @@ class TreeMpcPlanner:
         if not result.success:
             self._duals.pop((orders, column), None)
             return result, None, entry
-        self._duals[(orders, column)] = (ca.DM(result.lam_x), ca.DM(result.lam_g))
+        self._duals[(orders, column)] = (result.lam_x, result.lam_g)
         if column is None:
             return result, problem.predict(result.x, p), entry
         # the realised branch's inputs, applied in every (tied, inactive) branch
         w_full = np.repeat(problem.free_inputs(result.x), self.spec.n_branches, axis=1)
         full = self.problem(orders)
         return result, full.predict(full.rollout(w_full, cycle.p), cycle.p), entry
+
+    def _nudged(self, orders: Orders, observation: Observation) -> bool:
+        """This cycle's first guess for ``orders`` is the nudged shift (see :meth:`_guesses`)."""
+        return (
+            self.solver_settings.unnudged_start
+            and AHEAD in orders
+            and self._warm_inputs(orders, observation.t_s) is not None
+        )
+
+    def _unnudged_try(
+        self,
+        orders: Orders,
+        observation: Observation,
+        problem: TreeProblem,
+        p: np.ndarray,
+        duals: tuple[np.ndarray, np.ndarray] | None,
+    ) -> NlpResult | None:
+        """The quick SQP from last cycle's solution shifted and *not* nudged.
+
+        The nudge gives the solver a gradient towards "ahead" where a shifted plan sits
+        on a kink, and then finds the cheaper of two local minima as often as the plain
+        shift does (the recorded case ``merge_keep_study``: the plain shift alone misses
+        cycles 4, 5 and 11, the nudge alone cycles 12 to 18; docs/benchmark.md): on the
+        whole tree both starts are solved and the cheaper solution kept. ``None`` when
+        the budget has no room for it or the deadline stopped it.
+        """
+        if not self._nudged(orders, observation):
+            return None
+        if not self._budget.fits(self._expected_ms(SQP_QUICK, True)):
+            return None
+        plain = self._warm_inputs(orders, observation.t_s)
+        assert plain is not None
+        result = problem.solve(p, problem.rollout(plain, p), SQP_QUICK, *(duals or ()))
+        if result.status == STOPPED_STATUS:
+            return None
+        if self._budget.finite:
+            self._solve_time_ms[(SQP_QUICK, True)] = result.solve_ms
+        return result
 
     def _expected_ms(self, method: str, whole_tree: bool) -> float:
         """The last measured time of a solve of this kind [ms] (``0``: none yet)."""
@@ -830,7 +901,7 @@ class TreeMpcPlanner:
                 )
         values = self._values(observation, tree, human_present)
         combinations = self._combinations(tree, human_present)
-        p = ca.DM(self.problem(combinations[0]).pack_parameters(values))
+        p = self.problem(combinations[0]).pack_parameters(values)
         return Cycle(tree, values, combinations, human_present, p)
 
     def _realised(self, observation: Observation) -> int | None:

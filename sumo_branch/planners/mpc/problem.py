@@ -80,6 +80,7 @@ from ...models.humans import (
 )
 from ...models.vehicle import step
 from ...scenario import Scenario
+from .numeric import NumericFunction
 from .parameters import CycleParameters
 from .solver import (
     IPOPT,
@@ -364,13 +365,15 @@ class TreeProblem:
         # one output (split in NumPy): a single conversion per call
         self._report_shapes = [(r.shape[0], r.shape[1]) for r in report]
         x = self.nlp["x"]
-        self._report = ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
-        self._constraints = ca.Function("constraints", [x, pvec], [self.nlp["g"]])
-        self._objective = ca.Function("objective", [x, pvec], [self.nlp["f"]])
-        self._rollout = self._build_rollout(p, pvec)
+        self._report = NumericFunction(
+            ca.Function("report", [x, pvec], [ca.vertcat(*[ca.vec(r) for r in report])])
+        )
+        self._constraints = NumericFunction(ca.Function("constraints", [x, pvec], [self.nlp["g"]]))
+        self._objective = NumericFunction(ca.Function("objective", [x, pvec], [self.nlp["f"]]))
+        self._rollout = NumericFunction(self._build_rollout(p, pvec))
         index = np.arange(self.n_x).reshape(spec.n_steps, self.stage_size)
         self._w_index = index[:, : spec.n_branches]
-        self._solvers: dict[str, ca.Function] = {}
+        self._solvers: dict[str, NumericFunction] = {}
 
     # -- the construction, step by step ---------------------------------------------
     def _size_stages(self) -> None:
@@ -452,7 +455,7 @@ class TreeProblem:
         self.lbg = np.where(self.equality, 0.0, -np.inf)
         self.ubg = np.zeros(self.n_g)
         self.lbx, self.ubx = self._variable_bounds()
-        self.bounds = tuple(ca.DM(b) for b in (self.lbx, self.ubx, self.lbg, self.ubg))
+        self.bounds = (self.lbx, self.ubx, self.lbg, self.ubg)
         self._lower = np.concatenate([self.lbg, self.lbx])  # of (g, x), -inf: none
         self._upper = np.concatenate([self.ubg, self.ubx])
         self.structure = (
@@ -690,11 +693,11 @@ class TreeProblem:
         """The flat parameter vector of a cycle's values (see the module docstring)."""
         return self.params.pack(values.blocks())
 
-    def rollout(self, w: np.ndarray, p: Any) -> ca.DM:
+    def rollout(self, w: np.ndarray, p: Any) -> np.ndarray:
         """A primal guess: the states that the free inputs ``w`` (``(N, J)``) produce."""
-        return self._rollout(w, p)
+        return self._rollout(w, p)[0]
 
-    def solver(self, method: str) -> ca.Function:
+    def solver(self, method: str) -> NumericFunction:
         """The ``nlpsol`` of a route (see :mod:`.solver`), made on first use."""
         if method not in self._solvers:
             name = f"tree_{'_'.join(self.orders)}_{method}"
@@ -732,11 +735,11 @@ class TreeProblem:
 
     def objective(self, x: Any, p: Any) -> float:
         """The objective at a primal point (the solvers' ``f``)."""
-        return float(self._objective(x, p))
+        return float(self._objective(x, p)[0][0])
 
     def predict(self, x: np.ndarray, p: Any) -> Prediction:
         """The trajectories, probabilities and costs at a primal point."""
-        out = split_report(self._report(x, p), self._report_shapes)
+        out = split_report(self._report(x, p)[0], self._report_shapes)
         return Prediction(
             u=out[0],
             xi_a=out[1],
@@ -840,7 +843,7 @@ def terminal_constraint(
 
 
 def largest_violation(
-    constraints: ca.Function, x: np.ndarray, p: Any, lower: np.ndarray, upper: np.ndarray
+    constraints: NumericFunction, x: np.ndarray, p: Any, lower: np.ndarray, upper: np.ndarray
 ) -> float:
     """Largest violation of ``g(x, p)`` and of ``x`` against their bounds [m or m/s].
 
@@ -850,15 +853,14 @@ def largest_violation(
         p: parameters.
         lower, upper: bounds of ``(g, x)`` stacked (``-inf`` / ``inf``: none).
     """
-    values = np.concatenate([constraints(x, p).full().ravel(), np.asarray(x, dtype=float).ravel()])
+    values = np.concatenate([constraints(x, p)[0], np.asarray(x, dtype=float).ravel()])
     if not np.all(np.isfinite(values)):
         return float("inf")
     return float(max(0.0, np.max(lower - values), np.max(values - upper)))
 
 
-def split_report(report: ca.DM, shapes: list[tuple[int, int]]) -> list[np.ndarray]:
-    """A report function's one output split into its (column-major) blocks."""
-    flat = report.full().ravel()
+def split_report(flat: np.ndarray, shapes: list[tuple[int, int]]) -> list[np.ndarray]:
+    """A report function's one output (flat, column-major) split into its blocks."""
     out, start = [], 0
     for rows, cols in shapes:
         out.append(flat[start : start + rows * cols].reshape((rows, cols), order="F"))

@@ -56,6 +56,12 @@ from .problem import AHEAD, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
 #: Rounding allowance on top of the feasibility tolerance [m].
 _ROUNDING_M = 1e-9
 
+#: How far every row of an order must hold, for every AV trajectory, beyond the safety
+#: margin and the largest tube, before the order is taken not to matter [m]
+#: (:meth:`OrderRelaxations.inactive`; far more than the rounding between the NLP's
+#: symbolic HV rollout and this module's float one).
+INACTIVE_SPARE_M = 0.5
+
 
 @dataclass(frozen=True)
 class Relaxation:
@@ -172,6 +178,39 @@ class OrderRelaxations:
             return False, f"{name}: cannot stop in time"
         return True, ""
 
+    def inactive(self, j: int, order: str) -> bool:
+        """No row of branch ``j`` under ``order`` can bind, whatever the AV does.
+
+        True when the HV does not react to the AV in this order (its trajectory is
+        fixed by the parameters) and every safety row and the terminal row hold with
+        :data:`INACTIVE_SPARE_M` to spare beyond the safety margin and the cycle's
+        largest tube, at every sample, for the braking and the greedy profile and so
+        (the bounds are exact given the HV's positions, and every AV trajectory lies
+        between the two profiles) for every AV trajectory within the NLP's bounds —
+        e.g. both vehicles past a crossing. Two orders that are both inactive give the
+        branch the same feasible set and the same cost.
+        """
+        spec = self.spec
+        if self.relaxed(j) or not spec.has_human:
+            return True
+        if self.reacts(j, order):
+            return False
+        rule = spec.rule(order, spec.branches[j])
+        if rule is None:
+            return True
+        values = self._values
+        tubes = [t for t in (values.tube_ahead_m, values.tube_behind_m) if t is not None]
+        tube = max((float(np.max(t)) for t in tubes if np.size(t)), default=0.0)
+        spare = INACTIVE_SPARE_M + tube
+        hv = self.free_human(j)
+        lower, upper = rule.av_bounds(hv.positions(self._taus), -spare, SAFETY_MARGIN_M)
+        if (self._braking_at < lower).any() or (self._greedy_at > upper).any():
+            return False
+        n = spec.n_steps
+        v_end = float(self.greedy.v[n])
+        farthest_stop = float(self.greedy.xi[n]) + v_end * v_end / (2.0 * spec.comfort_brake_mps2)
+        return farthest_stop <= rule.terminal_bound(float(hv.xi[n]), -spare, SAFETY_MARGIN_M)
+
     def relaxed(self, j: int) -> bool:
         """Branch ``j``'s constraints are switched off (inactive branch, no HV)."""
         return bool(self._relax[j] > 0.5)
@@ -222,11 +261,13 @@ class OrderRelaxations:
         assert kind is not None
         after = HumanPolicy(spec.branches[j], kind, float(v_ref[j]), float(xi_stop[j]))
         xi, v, u = np.empty(n + 1), np.empty(n + 1), np.empty(n)
-        xi[0], v[0] = x0_h
+        xi_k, v_k = float(x0_h[0]), float(x0_h[1])  # Python floats: the models' fast path
+        xi[0], v[0] = xi_k, v_k
         for k in range(n):
             policy = before if self._hv_before[k, j] > 0.5 else after
-            u[k] = float(policy_acceleration(policy, spec.driver, xi[k], v[k], 0.0, 0.0, dt))
-            xi[k + 1], v[k + 1] = step(xi[k], v[k], u[k], dt)
+            u_k = float(policy_acceleration(policy, spec.driver, xi_k, v_k, 0.0, 0.0, dt))
+            xi_k, v_k = step(xi_k, v_k, u_k, dt)
+            u[k], xi[k + 1], v[k + 1] = u_k, xi_k, v_k
         return _Profile(xi, v, u)
 
 

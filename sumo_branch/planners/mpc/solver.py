@@ -41,6 +41,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .numeric import NumericFunction
+
 #: Ipopt return statuses accepted as a solution.
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 
@@ -87,6 +89,13 @@ class SolverSettings:
             1.13 became 25.9; measured cost of the rescue in the README). Without any
             solved combination the contenders always get the rescue.
         warm_start_duals: SQP from last cycle's solution starts from its multipliers too.
+        unnudged_start: on the whole tree, a combination solved from last cycle's
+            solution nudged forward (an "ahead" in it) is also solved from the plain
+            shift, and the cheaper solution kept (two local minima of one sampled
+            disjunction; off: the nudged start only, as up to commit 0a98ec0).
+        drop_equivalent: once the branch is known, combinations none of whose rows can
+            bind for any AV input (both vehicles past a crossing) are one problem, solved
+            once (off: each solved, as up to commit 0a98ec0).
         rescue_share: with a finite deadline and a plan already in hand, the expensive
             tries — the Ipopt rescues and a first cycle's long SQP pass — get this
             fraction of the deadline, counted from the first of them in the cycle (after
@@ -114,12 +123,33 @@ class SolverSettings:
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
     rescue_share: float = 0.3
+    unnudged_start: bool = False
+    drop_equivalent: bool = False
 
     def __post_init__(self) -> None:
         if self.method not in (SQP, IPOPT):
             raise ValueError(f"solver method '{self.method}' is not '{SQP}' or '{IPOPT}'")
         if not 0.0 < self.rescue_share <= 1.0:
             raise ValueError(f"rescue_share {self.rescue_share} is not in (0, 1]")
+
+    def for_problems(self) -> SolverSettings:
+        """These settings with the planner's search options at their defaults.
+
+        A tree problem (its NLP, its solvers and their feasibility check) depends only
+        on the solver options; the search options (``rescue_every_combination``,
+        ``warm_start_duals``, ``rescue_share``, ``unnudged_start``, ``drop_equivalent``)
+        are the planner's. Problems are built per these settings, so planners that
+        differ only in their search share them.
+        """
+        default = SolverSettings()
+        return replace(
+            self,
+            rescue_every_combination=default.rescue_every_combination,
+            warm_start_duals=default.warm_start_duals,
+            rescue_share=default.rescue_share,
+            unnudged_start=default.unnudged_start,
+            drop_equivalent=default.drop_equivalent,
+        )
 
     def ipopt_options(self) -> dict[str, Any]:
         """``nlpsol`` options of the Ipopt route."""
@@ -251,14 +281,14 @@ class _DeadlineCallback(ca.Callback):
         return [int(time.perf_counter() > _wall_deadline[0])]
 
 
-def make_ipopt(name: str, nlp: dict[str, ca.SX], settings: SolverSettings) -> ca.Function:
+def make_ipopt(name: str, nlp: dict[str, ca.SX], settings: SolverSettings) -> NumericFunction:
     """An Ipopt ``nlpsol`` for the NLP ``{x, p, f, g}`` (stopped at the wall deadline)."""
     callback = _DeadlineCallback(
         f"{name}_deadline", nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel()
     )
     _callbacks.append(callback)
     options = {**settings.ipopt_options(), "iteration_callback": callback}
-    return ca.nlpsol(name, "ipopt", nlp, options)
+    return NumericFunction(ca.nlpsol(name, "ipopt", nlp, options))
 
 
 def make_sqp(
@@ -268,7 +298,7 @@ def make_sqp(
     structure: tuple[list[int], list[int], list[int]],
     hessian: ca.Function,
     quick: bool = False,
-) -> ca.Function:
+) -> NumericFunction:
     """An SQP (HPIPM) ``nlpsol`` for a stage-structured NLP ``{x, p, f, g}`` (stopped at the
     wall deadline, like Ipopt: ``sqpmethod`` asks the callback after each QP)."""
     callback = _DeadlineCallback(
@@ -276,22 +306,22 @@ def make_sqp(
     )
     _callbacks.append(callback)
     options = {**settings.sqp_options(structure, hessian, quick), "iteration_callback": callback}
-    return ca.nlpsol(name, "sqpmethod", nlp, options)
+    return NumericFunction(ca.nlpsol(name, "sqpmethod", nlp, options))
 
 
 def solve(
-    solver: ca.Function,
+    solver: NumericFunction,
     method: str,
-    x0: ca.DM,
-    p: ca.DM,
-    bounds: tuple[ca.DM, ca.DM, ca.DM, ca.DM],
-    lam_x0: ca.DM | None = None,
-    lam_g0: ca.DM | None = None,
+    x0: Any,
+    p: Any,
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    lam_x0: Any | None = None,
+    lam_g0: Any | None = None,
 ) -> NlpResult:
     """Run a solver; a failure is a result with ``success=False``, not an exception.
 
     Args:
-        solver: an ``nlpsol``.
+        solver: an ``nlpsol`` (called on numpy arrays, :class:`~.numeric.NumericFunction`).
         method: ``sqp``, ``sqp_quick`` or ``ipopt`` (how to read its statistics).
         x0: primal guess.
         p: parameters.
@@ -300,21 +330,21 @@ def solve(
         lam_g0: constraint multipliers guess.
     """
     lbx, ubx, lbg, ubg = bounds
-    zero_x = ca.DM.zeros(x0.numel()) if lam_x0 is None else lam_x0
-    zero_g = ca.DM.zeros(lbg.numel()) if lam_g0 is None else lam_g0
+    zero_x = np.zeros(lbx.size) if lam_x0 is None else lam_x0
+    zero_g = np.zeros(lbg.size) if lam_g0 is None else lam_g0
     start = time.perf_counter()
     try:
-        out = solver.call([x0, p, lbx, ubx, lbg, ubg, zero_x, zero_g])
+        out = solver(x0, p, lbx, ubx, lbg, ubg, zero_x, zero_g)
     except RuntimeError as err:  # CasADi raises on evaluation errors (NaN in a function)
         elapsed = (time.perf_counter() - start) * 1e3
-        nan = np.full(x0.numel(), np.nan)
+        nan = np.full(lbx.size, np.nan)
         status = f"Error: {err}".splitlines()[0]
         return NlpResult(status, False, nan, np.inf, nan, nan, 0, elapsed, method)
     elapsed = (time.perf_counter() - start) * 1e3
     stats = solver.stats()
     status = str(stats.get("return_status", "unknown"))
-    x = out[0].full().ravel()
-    f = float(out[1])
+    x = out[0]
+    f = float(out[1][0])
     is_sqp = method in (SQP, SQP_QUICK)
     converged = bool(stats.get("success")) if is_sqp else status in SUCCESS_STATUSES
     success = converged and bool(np.all(np.isfinite(x))) and np.isfinite(f)
@@ -323,8 +353,8 @@ def solve(
         success=success,
         x=x,
         f=f,
-        lam_x=out[3].full().ravel(),
-        lam_g=out[4].full().ravel(),
+        lam_x=out[3],
+        lam_g=out[4],
         iterations=int(stats.get("iter_count", 0)),
         solve_ms=elapsed,
         method=method,
