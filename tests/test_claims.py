@@ -178,21 +178,17 @@ def test_intersection_decision_model_makes_the_av_assertive() -> None:
         assert sum(b.probability for b in plan.branches) == pytest.approx(1.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "known mismatch (issue 13, HV-HV following): the prediction's behind order holds "
-        "the HV's trajectory fixed (it never reacts to the AV there, which bounds and "
-        "pruning rely on), while the simulated HV follows the AV whenever xi_A >= xi_H "
-        "(models.humans.av_leads): alongside and braking to get behind, the AV is 0.06-0.53 m "
-        "ahead for 2.4 s and the fast HV brakes at -2.0..-2.8 m/s^2 where the branch "
-        "predicts +1.3..+2.5 (Contingency, cost 313 instead of 179 with the former rule)"
-    ),
-)
 def test_the_realised_branch_predicts_the_simulated_hv_input() -> None:
     """Every cycle after the HV's decision: the realised branch's first predicted HV input
     is the input the simulated HV applies from that state (the same policy, one leader
-    rule). Merge, Contingency MPC, the study episode merge_driver_types paper seed 2."""
+    rule). Merge, Contingency MPC, the study episode merge_driver_types paper seed 2.
+
+    Until the second warm start (``SolverSettings.unnudged_start``) this episode broke
+    it: the AV drove alongside the fast HV, 0.06-0.53 m ahead for 2.4 s while braking
+    to get behind, and the simulated HV followed it (``av_leads``) where the behind
+    order's prediction holds the HV fixed (cost 313). The mismatch can still arise in
+    that situation (the behind order's HV never reacts, which bounds and pruning rely
+    on); from the cheaper start the AV no longer ends up there (cost 30.2)."""
     scenario = load_scenario(
         "merge", **{"ego.depart_speed_mps": 12.490172, "human.depart_speed_mps": 11.70919}
     )

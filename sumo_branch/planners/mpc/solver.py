@@ -123,8 +123,8 @@ class SolverSettings:
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
     rescue_share: float = 0.3
-    unnudged_start: bool = False
-    drop_equivalent: bool = False
+    unnudged_start: bool = True
+    drop_equivalent: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in (SQP, IPOPT):
