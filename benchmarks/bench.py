@@ -704,6 +704,7 @@ def run(
     reference_every: int = 10,
     progress: bool = True,
     deadline_ms: float = DEADLINE_MS,
+    case_names: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and return its document (see the module docstring).
 
@@ -714,8 +715,21 @@ def run(
         reference_every: the reference runs on every n-th cycle.
         progress: progress lines on stderr.
         deadline_ms: the default route's budget per cycle [ms] (``inf``: exhaustive).
+        case_names: only these recorded cases (``None``: every one, or the quick ones).
+
+    Raises:
+        ValueError: a case name that is not recorded (the message lists the recorded).
     """
     cases = load_cases()
+    if case_names is not None:
+        known = [c.name for c in cases]
+        unknown = [name for name in case_names if name not in known]
+        if unknown or not case_names:
+            raise ValueError(
+                f"--cases: no recorded case {', '.join(unknown) or '(none given)'} "
+                f"(recorded: {', '.join(known)})"
+            )
+        cases = [c for c in cases if c.name in case_names]
     if quick:
         cases = [c for c in cases if c.name in QUICK_CASES]
         planners = ("branch",)
@@ -1001,6 +1015,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--planners", default=",".join(PLANNERS), help="comma-separated (default: all)"
     )
+    parser.add_argument(
+        "--cases",
+        metavar="NAMES",
+        help="comma-separated recorded cases (benchmarks/problems/; default: all)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument(
         "--reference-every",
@@ -1044,13 +1063,19 @@ def run_from_args(args: argparse.Namespace) -> int:
             return 2
     else:
         planners = [p for p in args.planners.split(",") if p]
-        document = run(
-            quick=args.quick,
-            planners=planners,
-            workers=args.workers,
-            reference_every=args.reference_every,
-            deadline_ms=args.deadline_ms,
-        )
+        names = None if args.cases is None else [c for c in args.cases.split(",") if c]
+        try:
+            document = run(
+                quick=args.quick,
+                planners=planners,
+                workers=args.workers,
+                reference_every=args.reference_every,
+                deadline_ms=args.deadline_ms,
+                case_names=names,
+            )
+        except ValueError as err:
+            print(f"benchmark: {err}", file=sys.stderr)
+            return 2
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")

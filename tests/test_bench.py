@@ -195,6 +195,12 @@ def test_from_a_bad_file_names_the_file_and_the_reason(
     assert str(path) in error and reason in error
 
 
+def test_an_unknown_case_is_refused_before_anything_runs(capsys) -> None:
+    assert bench.run_from_args(_bench_args("--cases", "merge_keep,merge_nope")) == 2
+    error = capsys.readouterr().err
+    assert "--cases: no recorded case merge_nope" in error and "merge_keep_study" in error
+
+
 def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick: dict) -> None:
     path = tmp_path / "saved.json"
     path.write_text(json.dumps(quick, allow_nan=False))
