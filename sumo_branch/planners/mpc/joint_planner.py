@@ -910,10 +910,12 @@ def _roll_stream(
             if not present[i]:
                 continue
             j = ahead_of[i]
-            lead = (xi[j], v[j]) if j >= 0 and present[j] else None
+            # Python floats (not NumPy's): the models' fast path, the same arithmetic
+            lead = (float(xi[j]), float(v[j])) if j >= 0 and present[j] else None
             policy = humans[i].policy_before if before[k, i] else policies[i]
+            xi_i, v_i = float(xi[i]), float(v[i])
             u[i] = float(
-                policy_acceleration(policy, drivers[i], xi[i], v[i], 0.0, 0.0, dt_s, hv_ahead=lead)
+                policy_acceleration(policy, drivers[i], xi_i, v_i, 0.0, 0.0, dt_s, hv_ahead=lead)
             )
         for m in range(1, substeps + 1):
             tau = dt_s * m / substeps

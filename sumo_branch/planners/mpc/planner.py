@@ -194,6 +194,8 @@ class TreeMpcPlanner:
         self._rescues_from_ms: float | None = None
         # the last measured time of a solve per (method, whole tree) [ms]
         self._solve_time_ms: dict[tuple[str, bool], float] = {}
+        # with a budget: (orders, plain shift, duals) of the second starts still to run
+        self._plain_pending: list[tuple[Orders, np.ndarray | None, Any]] = []
         #: The tree and parameter values of the last cycle (for analysis and benchmarks).
         self.last_cycle: Cycle | None = None
         self._build()
@@ -225,6 +227,7 @@ class TreeMpcPlanner:
         self._tubes.observe(observation)
         self._budget = Budget(start, self.deadline_ms)
         self._rescues_from_ms = None
+        self._plain_pending = []
         if self._budget.finite:
             set_wall_deadline(start + self.deadline_ms * 1e-3)
         try:
@@ -422,6 +425,7 @@ class TreeMpcPlanner:
                 best, _ = self._second_try(
                     orders, observation, cycle, best, entries, SolverRoute.IPOPT
                 )
+        best = self._plain_shift_pass(observation, cycle, best, entries)
         # SQP failed on these (each was tried in the SQP pass); a rescue the deadline cut
         # afterwards does not make that failure less real
         for orders in unsolved:
@@ -605,13 +609,18 @@ class TreeMpcPlanner:
         assert result is not None
         sqp_first = result.method in (SQP, SQP_QUICK)
         if result.success and attempts == 1 and column is None and sqp_first:
-            second = self._unnudged_try(orders, observation, problem, p, duals)
-            if second is not None:
-                attempts += 1
-                iterations += second.iterations
-                elapsed += second.solve_ms
-                if second.success and second.f < result.f:
-                    result = second
+            if budget.finite:  # after the rest of the search (see _plain_shift_pass)
+                if self._nudged(orders, observation):
+                    plain = self._warm_inputs(orders, observation.t_s)
+                    self._plain_pending.append((orders, plain, duals))
+            else:
+                second = self._unnudged_try(orders, observation, problem, p, duals)
+                if second is not None:
+                    attempts += 1
+                    iterations += second.iterations
+                    elapsed += second.solve_ms
+                    if second.success and second.f < result.f:
+                        result = second
         if result.method == IPOPT and not result.success:
             self._ipopt_failed.add(orders)
         entry = CombinationRecord(
@@ -634,6 +643,52 @@ class TreeMpcPlanner:
         full = self.problem(orders)
         return result, full.predict(full.rollout(w_full, cycle.p), cycle.p), entry
 
+    def _plain_shift_pass(
+        self,
+        observation: Observation,
+        cycle: Cycle,
+        best: Solved | None,
+        entries: dict[Orders, CombinationRecord],
+    ) -> Solved | None:
+        """With a finite budget, the second starts (:meth:`_unnudged_try`) come last.
+
+        They are improvements of combinations already solved: at the deadline they must
+        not crowd out the search and the rescues (measured: run in place, at 100 ms,
+        ``merge_driver_types_deadline``'s Branch mean rose from 15.95 to 19.59, the
+        cheap combinations of the early cycles cut). Cheapest combination first, while
+        the budget lasts; a cheaper solution replaces the combination's (and the cycle's
+        best when it is cheaper). Without a budget they ran in place.
+        """
+        pending, self._plain_pending = self._plain_pending, []
+        pending.sort(key=lambda item: entries[item[0]].cost or float("inf"))
+        for orders, plain, duals in pending:
+            first = entries[orders]
+            assert first.cost is not None
+            problem, p = self.problem(orders), cycle.p
+            second = self._unnudged_try(orders, observation, problem, p, duals, plain)
+            if second is None:
+                break  # no room left (or the deadline stopped it)
+            better = second.success and second.f < first.cost
+            record = CombinationRecord(
+                orders,
+                second.status if better else first.status,
+                float(second.f) if better else first.cost,
+                second.iterations,
+                1,
+                second.solve_ms,
+                second.method if better else first.method,
+            )
+            entries[orders] = first.then(record)
+            if not better:
+                continue
+            prediction = problem.predict(second.x, p)
+            self._warm[orders] = (observation.t_s, prediction.u)
+            self._costs[orders] = float(second.f)
+            self._duals[(orders, None)] = (second.lam_x, second.lam_g)
+            if best is None or second.f < best.result.f:
+                best = Solved(orders, second, prediction)
+        return best
+
     def _nudged(self, orders: Orders, observation: Observation) -> bool:
         """This cycle's first guess for ``orders`` is the nudged shift (see :meth:`_guesses`)."""
         return (
@@ -649,6 +704,7 @@ class TreeMpcPlanner:
         problem: TreeProblem,
         p: np.ndarray,
         duals: tuple[np.ndarray, np.ndarray] | None,
+        plain: np.ndarray | None = None,
     ) -> NlpResult | None:
         """The quick SQP from last cycle's solution shifted and *not* nudged.
 
@@ -658,12 +714,17 @@ class TreeMpcPlanner:
         cycles 4, 5 and 11, the nudge alone cycles 12 to 18; docs/benchmark.md): on the
         whole tree both starts are solved and the cheaper solution kept. ``None`` when
         the budget has no room for it or the deadline stopped it.
+
+        Args:
+            plain: the plain shift (default: this combination's warm start now; pass the
+                one of the first solve once that solve has replaced the warm start).
         """
-        if not self._nudged(orders, observation):
-            return None
+        if plain is None:
+            if not self._nudged(orders, observation):
+                return None
+            plain = self._warm_inputs(orders, observation.t_s)
         if not self._budget.fits(self._expected_ms(SQP_QUICK, True)):
             return None
-        plain = self._warm_inputs(orders, observation.t_s)
         assert plain is not None
         result = problem.solve(p, problem.rollout(plain, p), SQP_QUICK, *(duals or ()))
         if result.status == STOPPED_STATUS:
