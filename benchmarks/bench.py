@@ -182,6 +182,7 @@ def time_default(
             ``inf`` in the shipped ones).
     """
     from sumo_branch.planners import make_planner
+    from sumo_branch.planners.base import prepare
 
     scenario = case.load_scenario()
     if deadline_ms is not None:
@@ -191,6 +192,8 @@ def time_default(
     if builds is not None:
         builds.setdefault(case.scenario, time.perf_counter() - start)
     run = CaseRun(case.name, case.scenario, planner_name)
+    if case.observations:  # as the closed loop does before its first cycle (untimed)
+        prepare(planner, case.observations[0])
     for index, observation in enumerate(case.observations[:limit]):
         plan = planner.plan(observation)
         run.cycles.append(_record(index, observation.t_s, plan))

@@ -33,6 +33,7 @@ from sumo_branch.models.humans import HumanPolicy, PolicyKind, av_leads, policy_
 from sumo_branch.models.vehicle import step
 from sumo_branch.planners.base import Observation
 from sumo_branch.planners.mpc.cycle import CombinationRecord, Cycle, Solved
+from sumo_branch.planners.mpc.numeric import NumericFunction
 from sumo_branch.planners.mpc.parameters import CycleParameters
 from sumo_branch.planners.mpc.planner import TreeMpcConfig, TreeMpcPlanner
 from sumo_branch.planners.mpc.problem import (
@@ -452,15 +453,16 @@ POLISH_OPTIONS: dict[str, Any] = {
     "ipopt.slack_bound_push": 1e-10,
     "ipopt.slack_bound_frac": 1e-10,
 }
-_POLISHERS: dict[tuple[ProblemSpec, Orders], ca.Function] = {}
+_POLISHERS: dict[tuple[ProblemSpec, Orders], NumericFunction] = {}
 
 
-def _polisher(spec: ProblemSpec, orders: Orders) -> ca.Function:
+def _polisher(spec: ProblemSpec, orders: Orders) -> NumericFunction:
     key = (spec, orders)
     if key not in _POLISHERS:
         problem = tree_problem(spec, orders, TIGHT_SETTINGS)
         options = {**TIGHT_SETTINGS.ipopt_options(), **POLISH_OPTIONS}
-        _POLISHERS[key] = ca.nlpsol(f"polish_{'_'.join(orders)}", "ipopt", problem.nlp, options)
+        name = f"polish_{'_'.join(orders)}"
+        _POLISHERS[key] = NumericFunction(ca.nlpsol(name, "ipopt", problem.nlp, options))
     return _POLISHERS[key]
 
 

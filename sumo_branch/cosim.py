@@ -26,7 +26,7 @@ from .metrics import crossed_on_red, first_time_reaching, percentiles_ms
 from .models.cost import stage_cost
 from .models.vehicle import no_reverse
 from .plan_record import plans_header, write_plans
-from .planners.base import HumanObservation, Observation, Plan, Planner, VehicleState
+from .planners.base import HumanObservation, Observation, Plan, Planner, VehicleState, prepare
 from .planners.registry import make_planner
 from .scenario import HumanVehicle, Scenario, index_ahead
 from .sumo.geometry import route_path
@@ -458,6 +458,8 @@ class _Loop:
             plan: Plan | None = None
             if k % steps_per_plan == 0:
                 observation = self._observe(t, s_a, xi_a, v_a, states, u_prev)
+                if k == 0:  # before the AV is under control
+                    prepare(self.planner, observation)
                 plan = self.planner.plan(observation)
                 self._account(t, observation, plan)
                 u_ego = float(plan.u0_mps2)

@@ -170,3 +170,29 @@ def test_the_plain_shift_finds_the_cheaper_minimum_the_nudged_start_misses(
     x = problem.rollout(w, cycle.p)
     assert problem.violation(x, cycle.p) <= TOL
     assert problem.objective(x, cycle.p) == pytest.approx(both.cost, rel=1e-6)
+
+
+# -- the first problem solved before the clock starts --------------------------------
+def test_a_prepared_planner_starts_warm_where_a_cold_one_brakes(cases: dict[str, Case]) -> None:
+    """``merge_keep``'s first cycle at a 1 ms budget: cold, no combination can be solved
+    in it and the planner falls back to braking; prepared (the first problem solved
+    untimed, as the closed loop does before its first cycle), the cycle keeps the
+    prepared plan, which is the exhaustive search's. Without a deadline ``prepare``
+    does nothing."""
+    from sumo_branch.planners.base import prepare
+
+    case = cases["merge_keep"]
+    first = case.observations[0]
+    exhaustive = _planner(case).plan(first)
+    cold, warm = _planner(case), _planner(case)
+    for planner in (cold, warm):
+        planner.deadline_ms = 1.0
+    prepare(warm, first)
+    cold_plan, warm_plan = cold.plan(first), warm.plan(first)
+    assert cold_plan.fallback and cold_plan.info.get("deadline_cut")
+    assert not warm_plan.fallback and warm_plan.info.get("incumbent_used")
+    assert warm_plan.u0_mps2 == pytest.approx(exhaustive.u0_mps2, abs=1e-9)
+    assert warm_plan.cost == pytest.approx(exhaustive.cost, rel=1e-9)
+    untimed = _planner(case)
+    prepare(untimed, first)
+    assert untimed._last_plan is None  # inf: the first cycle is the exhaustive search

@@ -267,6 +267,19 @@ def innermost(planner: Planner) -> Planner:
     return planner
 
 
+def prepare(planner: Planner, observation: Observation) -> None:
+    """Before the clock starts: let the planner solve its first problem untimed.
+
+    Calls the innermost planner's ``prepare(observation)`` where it has one (the tree
+    MPC with a finite deadline: :meth:`~sumo_branch.planners.mpc.TreeMpcPlanner.prepare`);
+    others need nothing. ``observation`` is the first cycle's, before any HV has
+    branched (the wrappers pass such an observation on unchanged).
+    """
+    method = getattr(innermost(planner), "prepare", None)
+    if callable(method):
+        method(observation)
+
+
 def observed_humans(observation: Observation) -> tuple[HumanObservation, ...]:
     """Every HV of an observation; one built from the one-HV fields (``human`` ...)
     where ``humans`` is empty (an observation made for a one-HV planner)."""

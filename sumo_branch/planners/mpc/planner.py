@@ -58,6 +58,7 @@ The variants differ only in how they fill the tree (:class:`TreeMpcConfig`):
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from collections.abc import Iterator, Sequence
@@ -243,6 +244,29 @@ class TreeMpcPlanner:
         if not observation.human_branched:
             self._pre_branch = observation
         return plan
+
+    def prepare(self, observation: Observation) -> None:
+        """Before the AV is under control: solve the first problem without the deadline.
+
+        A cycle without last cycle's solutions (the first) needs several budgets on the
+        merge (its exhaustive search: 100-350 ms on the benchmark's hosts), and an MPC
+        engaged without an initial solution starts by braking (the benchmark's first
+        merge cycles were cut into braking on a host 1.5x slower than the one before).
+        So with a finite deadline the planner plans ``observation`` once without it,
+        untimed, and keeps what a cycle keeps: warm starts, the best combination, the
+        plan as the incumbent of the first timed cycle. No-op without a deadline (the
+        first cycle is the exhaustive search anyway: episodes stay bit for bit) and once
+        the HV has branched. :func:`~sumo_branch.planners.base.prepare` calls it; the
+        closed loop does so before its first cycle, the benchmark before its first
+        timed one.
+        """
+        if math.isinf(self.deadline_ms) or observation.human_branched:
+            return
+        deadline, self.deadline_ms = self.deadline_ms, math.inf
+        try:
+            self.plan(observation)
+        finally:
+            self.deadline_ms = deadline
 
     # -- the tube ---------------------------------------------------------------------
     def _tube_margins(self, early: bool) -> np.ndarray | None:

@@ -329,6 +329,8 @@ def solve(
         lam_x0: bound multipliers guess (with ``lam_g0``; zeros if not given).
         lam_g0: constraint multipliers guess.
     """
+    if not isinstance(solver, NumericFunction):  # a bare nlpsol would return DMs
+        raise TypeError(f"solve() takes a NumericFunction, not {type(solver).__name__}")
     lbx, ubx, lbg, ubg = bounds
     zero_x = np.zeros(lbx.size) if lam_x0 is None else lam_x0
     zero_g = np.zeros(lbg.size) if lam_g0 is None else lam_g0
