@@ -47,6 +47,11 @@ def add_commands(commands: Any) -> None:
         default="branch,robust,prescient,contingency",
         help="comma-separated planners (default: the four tree MPCs)",
     )
+    bench.add_argument(
+        "--cases",
+        metavar="NAMES",
+        help="comma-separated recorded cases (benchmarks/problems/; default: all)",
+    )
     bench.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     bench.add_argument(
         "--reference-every",
