@@ -5,6 +5,7 @@ a Prescient that knows when the red light turns green."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,13 @@ from sumo_branch.cosim import run_episode
 from sumo_branch.kinds.light import earliest_arrival_s
 from sumo_branch.models.humans import DriverParams, HumanPolicy, PolicyKind
 from sumo_branch.models.inference import ModePosterior, floored, predicted_accelerations
-from sumo_branch.planners.base import HumanObservation, Observation, Plan, VehicleState
+from sumo_branch.planners.base import (
+    HumanObservation,
+    Observation,
+    Plan,
+    VehicleState,
+    innermost,
+)
 from sumo_branch.planners.registry import make_planner
 from sumo_branch.planners.safety_layer import SafetyLayer, stops_behind
 from sumo_branch.scenario import ScenarioError, load_scenario
@@ -241,19 +248,32 @@ STUDY_TAILGATER_CASES = {
 @pytest.mark.parametrize("case", sorted(STUDY_TAILGATER_CASES))
 def test_a_committed_av_drives_on_ahead_of_the_tailgater(case: str) -> None:
     """Committed to the merge ahead of the HV, the AV's fallback drives on instead of
-    braking in front of it: no collision, and without the layer the case is real."""
+    braking in front of it: no collision, and without the layer the case is real.
+
+    The planner is the one the study ran (the nudged warm start only): with the second
+    warm start (``unnudged_start``, 867fbf1) seed 107 no longer ends up committed in
+    front of the tailgater at all (4.4 m clear without the layer), which would leave
+    nothing for the layer to do. With the layer the current planner is safe too."""
     seed, observation, *state = STUDY_TAILGATER_CASES[case]
     keys = ("ego.depart_pos_m", "ego.depart_speed_mps", "human.depart_pos_m",
             "human.depart_speed_mps", "human.s_br_m", "human.v_ref_before_mps")  # fmt: skip
     over = {**dict(zip(keys, state, strict=True)), "planner.observation": observation}
-    without = load_scenario("merge_tailgater", **over, **{"planner.safety_layer": False})
+
+    def episode(scenario_overrides: dict[str, object], as_studied: bool) -> dict:
+        scenario = load_scenario("merge_tailgater", **over, **scenario_overrides)
+        planner = make_planner(scenario.settings.planner.name, scenario)
+        if as_studied:
+            mpc = innermost(planner)
+            mpc.solver_settings = replace(mpc.solver_settings, unnudged_start=False)
+        return run_episode(scenario, planner, seed=seed, stop_at_s=10.0).summary
+
     # both collisions came at 7.2-7.5 s; by 10 s the AV is 20 m past the merge point
-    assert run_episode(without, seed=seed, stop_at_s=10.0).summary["collision"]
-    with_layer = load_scenario("merge_tailgater", **over)
-    summary = run_episode(with_layer, seed=seed, stop_at_s=10.0).summary
-    assert not summary["collision"] and not summary["sumo_collisions"]
-    assert summary["min_gap_m"] > 1.0
-    assert summary["safety_overrides"] > 0
+    assert episode({"planner.safety_layer": False}, as_studied=True)["collision"]
+    for as_studied in (True, False):
+        summary = episode({}, as_studied)
+        assert not summary["collision"] and not summary["sumo_collisions"], as_studied
+        assert summary["min_gap_m"] > 1.0
+        assert summary["safety_overrides"] > 0
 
 
 @pytest.mark.slow
