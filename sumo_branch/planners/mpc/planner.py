@@ -172,6 +172,8 @@ class TreeMpcPlanner:
             raise ValueError(f"order combinations {unknown or chosen} not among {every}")
         self.combinations: list[Orders] = chosen
         self.solver_settings = solver_settings or SolverSettings()
+        # (solver_settings, its for_problems()): see _problem_settings
+        self._problem_settings_of: tuple[SolverSettings, SolverSettings] | None = None
         self._index = {name: j for j, name in enumerate(self.spec.branches)}
         self.kind = scenario.conflict_kind
         self._decides = self.kind.decision_model(scenario.settings.decision) is not None
@@ -338,12 +340,22 @@ class TreeMpcPlanner:
 
     def problem(self, orders: Orders) -> TreeProblem:
         """The tree problem of a combination (built on first use, shared per process)."""
-        return tree_problem(self.spec, orders, self.solver_settings.for_problems())
+        return tree_problem(self.spec, orders, self._problem_settings())
 
     def _reduced(self, orders: Orders, realised: int) -> TreeProblem:
         """The one-branch problem of the realised branch's order in ``orders``."""
-        settings = self.solver_settings.for_problems()
+        settings = self._problem_settings()
         return tree_problem(self.spec.single(realised), (orders[realised],), settings)
+
+    def _problem_settings(self) -> SolverSettings:
+        """``solver_settings.for_problems()``, made once per settings object (a cycle asks
+        for its problems many times; ``replace`` and hashing cost ~12 µs each)."""
+        settings = self.solver_settings
+        cached = self._problem_settings_of
+        if cached is None or cached[0] is not settings:
+            cached = (settings, settings.for_problems())
+            self._problem_settings_of = cached
+        return cached[1]
 
     def _solve_all(
         self, observation: Observation, cycle: Cycle
