@@ -198,7 +198,7 @@ class TreeMpcPlanner:
         # the last measured time of a solve per (method, whole tree) [ms]
         self._solve_time_ms: dict[tuple[str, bool], float] = {}
         # with a budget: (orders, plain shift, duals) of the second starts still to run
-        self._plain_pending: list[tuple[Orders, np.ndarray | None, Any]] = []
+        self._plain_pending: list[tuple[Orders, np.ndarray, Any]] = []
         #: The tree and parameter values of the last cycle (for analysis and benchmarks).
         self.last_cycle: Cycle | None = None
         self._build()
@@ -643,14 +643,14 @@ class TreeMpcPlanner:
             if result.success:
                 break
         assert result is not None
-        sqp_first = result.method in (SQP, SQP_QUICK)
-        if result.success and attempts == 1 and column is None and sqp_first:
+        # the second warm start, for a whole-tree combination SQP solved at its first try
+        first_try = result.success and attempts == 1 and result.method in (SQP, SQP_QUICK)
+        plain = self._plain_shift(orders, observation) if first_try and column is None else None
+        if plain is not None:
             if budget.finite:  # after the rest of the search (see _plain_shift_pass)
-                if self._nudged(orders, observation):
-                    plain = self._warm_inputs(orders, observation.t_s)
-                    self._plain_pending.append((orders, plain, duals))
+                self._plain_pending.append((orders, plain, duals))
             else:
-                second = self._unnudged_try(orders, observation, problem, p, duals)
+                second = self._unnudged_try(problem, p, duals, plain)
                 if second is not None:
                     attempts += 1
                     iterations += second.iterations
@@ -701,7 +701,7 @@ class TreeMpcPlanner:
             first = entries[orders]
             assert first.cost is not None
             problem, p = self.problem(orders), cycle.p
-            second = self._unnudged_try(orders, observation, problem, p, duals, plain)
+            second = self._unnudged_try(problem, p, duals, plain)
             if second is None:
                 break  # no room left (or the deadline stopped it)
             better = second.success and second.f < first.cost
@@ -725,24 +725,22 @@ class TreeMpcPlanner:
                 best = Solved(orders, second, prediction)
         return best
 
-    def _nudged(self, orders: Orders, observation: Observation) -> bool:
-        """This cycle's first guess for ``orders`` is the nudged shift (see :meth:`_guesses`)."""
-        return (
-            self.solver_settings.unnudged_start
-            and AHEAD in orders
-            and self._warm_inputs(orders, observation.t_s) is not None
-        )
+    def _plain_shift(self, orders: Orders, observation: Observation) -> np.ndarray | None:
+        """Last cycle's solution of ``orders`` shifted, *not* nudged, when this cycle's
+        first guess for it was the nudged shift (see :meth:`_guesses`); ``None``
+        otherwise, or with ``SolverSettings.unnudged_start`` off."""
+        if not self.solver_settings.unnudged_start or AHEAD not in orders:
+            return None
+        return self._warm_inputs(orders, observation.t_s)
 
     def _unnudged_try(
         self,
-        orders: Orders,
-        observation: Observation,
         problem: TreeProblem,
         p: np.ndarray,
         duals: tuple[np.ndarray, np.ndarray] | None,
-        plain: np.ndarray | None = None,
+        plain: np.ndarray,
     ) -> NlpResult | None:
-        """The quick SQP from last cycle's solution shifted and *not* nudged.
+        """The quick SQP from ``plain``, last cycle's solution shifted and *not* nudged.
 
         The nudge gives the solver a gradient towards "ahead" where a shifted plan sits
         on a kink, and then finds the cheaper of two local minima as often as the plain
@@ -750,18 +748,9 @@ class TreeMpcPlanner:
         cycles 4, 5 and 11, the nudge alone cycles 12 to 18; docs/benchmark.md): on the
         whole tree both starts are solved and the cheaper solution kept. ``None`` when
         the budget has no room for it or the deadline stopped it.
-
-        Args:
-            plain: the plain shift (default: this combination's warm start now; pass the
-                one of the first solve once that solve has replaced the warm start).
         """
-        if plain is None:
-            if not self._nudged(orders, observation):
-                return None
-            plain = self._warm_inputs(orders, observation.t_s)
         if not self._budget.fits(self._expected_ms(SQP_QUICK, True)):
             return None
-        assert plain is not None
         result = problem.solve(p, problem.rollout(plain, p), SQP_QUICK, *(duals or ()))
         if result.status == STOPPED_STATUS:
             return None
