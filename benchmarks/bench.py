@@ -75,11 +75,17 @@ TARGETS = {
     # the two routes' p99 cycle times
     "warm_ratio_median": 20.0,
     "warm_ratio_p99_time": 5.0,
+    # issue 13, the joint tree with 3 HVs: its median cycle, and the cycles whose answer
+    # at the deadline is the exhaustive search's (no deadline)
+    "joint_3hv_median_ms": 10.0,
+    "joint_answers_match_fraction": 0.99,
 }
 #: Constant accelerations the tight check also starts from, for every combination: a
 #: multi-start that owes nothing to the planner (its solutions or its guesses) [m/s^2].
 INDEPENDENT_STARTS_MPS2 = (0.0, 1.0)
 QUICK_CASES = ("merge_keep", "intersection_cross", "traffic_light_red")
+#: Planners replayed on the multi-HV cases (the joint tree: Branch MPC over joint modes).
+JOINT_PLANNERS = ("branch",)
 #: The default route's time budget per cycle [ms] (the planner's default,
 #: ``planner.deadline_ms``: half the 0.2 s period); ``--deadline-ms inf`` is exhaustive.
 DEADLINE_MS = 100.0
@@ -140,7 +146,8 @@ def _record(index: int, t_s: float, plan: Any) -> CycleRecord:
     cost = float(plan.cost) if math.isfinite(plan.cost) else float("nan")
     combinations = [
         {
-            "orders": list(c["orders"]),
+            # the one-HV tree's orders, or the joint tree's gap options (one per lane)
+            "orders": list(c["orders"]) if "orders" in c else list(c.get("options", [])),
             "outcome": combination_outcome(str(c["status"]), c.get("cost")),
             "ms": float(c.get("solve_ms", 0.0)),
             "cost": c.get("cost"),
@@ -279,6 +286,119 @@ def check_case(
         "references": references,
         "warm_references": {i: r.__dict__ for i, r in warm_references.items()},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def exhaustive_case(task: tuple[str, str, int | None]) -> dict[str, Any]:
+    """Worker: a multi-HV case replayed by the exhaustive search (``deadline_ms = inf``).
+
+    Args:
+        task: ``(case name, planner, replay limit)``.
+
+    Returns:
+        The replay's cycle records (its answers are the deadline route's reference).
+    """
+    _single_threaded()
+    from .problems import load_case
+
+    case_name, planner_name, limit = task
+    case = load_case(PROBLEM_DIR / f"{case_name}.json")
+    replay = time_default(case, planner_name, limit=limit, deadline_ms=math.inf)
+    return {
+        "case": case_name,
+        "planner": planner_name,
+        "cycles": [c.__dict__ for c in replay.cycles],
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def _joint_matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool, float, float]:
+    """A deadline cycle's answer against the exhaustive search's; ``(ok, |du0|, dcost)``.
+
+    Both fell back (no plan either way): a match; one did: a mismatch.
+    """
+    solved = not record["fallback"] and math.isfinite(record["cost"])
+    truth_solved = not truth["fallback"] and math.isfinite(truth["cost"])
+    if not truth_solved:
+        return not solved, 0.0, 0.0
+    if not solved:
+        return False, math.inf, math.inf
+    du0 = abs(record["u0"] - truth["u0"])
+    dcost = abs(record["cost"] - truth["cost"]) / max(abs(truth["cost"]), 1.0)
+    return du0 <= U0_TOL_MPS2 and dcost <= COST_TOL_REL, du0, dcost
+
+
+def joint_row(
+    run_: CaseRun, exhaustive: list[dict[str, Any]], n_humans: int, deadline_ms: float | None
+) -> dict[str, Any]:
+    """One multi-HV case's figures: the deadline route against the exhaustive search.
+
+    Args:
+        run_: the timed replay (the default route, at the benchmark's deadline).
+        exhaustive: the exhaustive search's cycle records of the same case.
+        n_humans: the case's number of HVs.
+        deadline_ms: the budget (``None``: none, the timed replay is exhaustive too).
+    """
+    records = [{**c.__dict__, "case": run_.case} for c in run_.cycles]
+    truths = {r["index"]: r for r in exhaustive}
+    ms = np.array([r["ms"] for r in records], dtype=float)
+    limit = math.inf if deadline_ms is None else deadline_ms + DEADLINE_SLACK_MS
+    mismatched: list[list[Any]] = []
+    checked = 0
+    lost = gained = total = 0.0
+    cut_fallbacks = 0
+    for r in records:
+        r["overrun"] = bool(r["ms"] > limit)
+        truth = truths.get(r["index"])
+        r["answer"] = "-"
+        if truth is None:
+            continue
+        checked += 1
+        ok, du0, dcost = _joint_matches(r, truth)
+        r["answer"] = "match" if ok else "mismatch"
+        if not ok:
+            mismatched.append([r["index"], _finite(round(du0, 6)), _finite(round(dcost, 6))])
+        if math.isfinite(truth["cost"]) and not truth["fallback"]:
+            total += abs(truth["cost"])
+            if not r.get("deadline_cut"):
+                continue  # as for one HV: only a cut cycle's loss is the deadline's
+            if r["fallback"] or not math.isfinite(r["cost"]):
+                cut_fallbacks += 1
+            else:
+                diff = r["cost"] - truth["cost"]
+                lost += max(diff, 0.0)
+                gained += max(-diff, 0.0)
+    truth_ms = np.array([r["ms"] for r in exhaustive], dtype=float)
+    return {
+        "case": run_.case,
+        "scenario": run_.scenario,
+        "planner": run_.planner,
+        "n_humans": n_humans,
+        "cycles": len(records),
+        "median_ms": float(np.median(ms)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "deadline_ms": deadline_ms,
+        "cut_cycles": int(sum(bool(r.get("deadline_cut")) for r in records)),
+        "overruns": int(sum(r["overrun"] for r in records)),
+        "fallbacks": int(sum(bool(r["fallback"]) for r in records)),
+        "checked_cycles": checked,
+        "answer_mismatches": len(mismatched),
+        # [cycle, |du0| [m/s^2], relative cost difference] of each mismatch
+        "mismatched": mismatched,
+        "cost_lost": lost,
+        "cost_gained": gained,
+        "cost_exhaustive_total": total,
+        "cost_lost_rel": lost / total if total > 0 else None,
+        "cut_fallbacks": cut_fallbacks,
+        "exhaustive": {
+            "median_ms": float(np.median(truth_ms)) if truth_ms.size else None,
+            "p95_ms": float(np.percentile(truth_ms, 95)) if truth_ms.size else None,
+            "max_ms": float(truth_ms.max()) if truth_ms.size else None,
+            "wall_s": float(truth_ms.sum()) / 1000.0,
+        },
+        "default_cycles": [_json_ready(r) for r in records],
     }
 
 
@@ -512,8 +632,9 @@ def summarise(
     loops: list[dict[str, Any]],
     settings: dict[str, Any],
     calibration: dict[str, Any] | None = None,
+    joint: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """The benchmark's JSON document."""
+    """The benchmark's JSON document (``joint``: the multi-HV cases' rows)."""
     truths: dict[tuple[str, str, int], dict[str, Any]] = {}
     exhaustive: dict[tuple[str, str, int], dict[str, Any]] = {}
     references: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -604,7 +725,8 @@ def summarise(
         and (row["reference"] is None or row["reference"]["answer_mismatches"] == 0)
         for row in rows
     )
-    document["targets"] = _targets(rows, loops)
+    document["joint"] = joint or []
+    document["targets"] = {**_targets(rows, loops), **_joint_targets(document["joint"])}
     document["deadline"] = {
         "deadline_ms": settings["deadline_ms"],
         "slack_ms": DEADLINE_SLACK_MS,
@@ -677,6 +799,34 @@ def _targets(rows: list[dict[str, Any]], loops: list[dict[str, Any]]) -> dict[st
     return out
 
 
+def _joint_targets(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Issue 13's targets on the Branch MPC rows of the cases with 3 HVs (none: empty)."""
+    three = [r for r in rows if r["planner"] == "branch" and r["n_humans"] == 3]
+    if not three:
+        return {}
+    times = [c["ms"] for r in three for c in r["default_cycles"]]
+    median = float(np.median(times))
+    timed = all(r["deadline_ms"] is not None for r in three)
+    overruns = sum(r["overruns"] for r in three) if timed else None
+    checked = sum(r["checked_cycles"] for r in three)
+    fraction = (checked - sum(r["answer_mismatches"] for r in three)) / checked if checked else None
+    answers_target = TARGETS["joint_answers_match_fraction"]
+    return {
+        "joint_3hv_median_ms<=10": {
+            "value": median,
+            "met": median <= TARGETS["joint_3hv_median_ms"],
+        },
+        "joint_3hv_overruns==0": {
+            "value": overruns,
+            "met": None if overruns is None else overruns == 0,
+        },
+        "joint_3hv_answers_match_fraction>=0.99": {
+            "value": fraction,
+            "met": None if fraction is None else fraction >= answers_target,
+        },
+    }
+
+
 def _machine() -> dict[str, Any]:
     import casadi
 
@@ -723,7 +873,7 @@ def run(
     Raises:
         ValueError: a case name that is not recorded (the message lists the recorded).
     """
-    cases = load_cases()
+    cases = load_cases(joint=None)
     if case_names is not None:
         known = [c.name for c in cases]
         unknown = [name for name in case_names if name not in known]
@@ -736,10 +886,14 @@ def run(
     if quick:
         cases = [c for c in cases if c.name in QUICK_CASES]
         planners = ("branch",)
+    joint_cases = [c for c in cases if c.joint]
+    cases = [c for c in cases if not c.joint]
+    joint_planners = [p for p in planners if p in JOINT_PLANNERS]
     settings = {
         "mode": "quick" if quick else "full",
         "planners": list(planners),
         "cases": [c.name for c in cases],
+        "joint_cases": [c.name for c in joint_cases],
         "reference_every": reference_every,
         "workers": workers,
         "deadline_ms": deadline_ms if math.isfinite(deadline_ms) else None,
@@ -757,6 +911,13 @@ def run(
             default_runs.append(run_)
             ms = np.array([c.ms for c in run_.cycles])
             note(f"default {planner_name:<12} {case.name:<22} median {np.median(ms):7.2f} ms")
+    joint_runs = []
+    for planner_name in joint_planners:
+        for case in joint_cases:
+            run_ = time_default(case, planner_name, deadline_ms=deadline_ms)
+            joint_runs.append(run_)
+            ms = np.array([c.ms for c in run_.cycles])
+            note(f"joint   {planner_name:<12} {case.name:<30} median {np.median(ms):7.2f} ms")
     tasks = []
     for planner_name in planners:
         for number, case in enumerate(cases):
@@ -791,11 +952,36 @@ def run(
             f"real-time factor {loop['real_time_factor']:.1f}"
         )
     checks = []
+    exhaustive_runs = []
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        # the exhaustive joint replays first: they are the longest tasks
+        joint_tasks = [(run_.case, run_.planner, None) for run_ in joint_runs]
+        joint_futures = [pool.submit(exhaustive_case, task) for task in joint_tasks]
         for item in pool.map(check_case, tasks):
             note(f"checked {item['planner']:<12} {item['case']:<22} ({len(item['checks'])} cycles)")
             checks.append(item)
-    return summarise(default_runs, checks, loops, settings, calibration)
+        for future in joint_futures:
+            item = future.result()
+            cycles = len(item["cycles"])
+            note(f"exhaustive {item['planner']:<9} {item['case']:<30} ({cycles} cycles)")
+            exhaustive_runs.append(item)
+    joint = _joint_rows(joint_runs, exhaustive_runs, joint_cases, settings["deadline_ms"])
+    return summarise(default_runs, checks, loops, settings, calibration, joint)
+
+
+def _joint_rows(
+    runs: list[CaseRun],
+    exhaustive_runs: list[dict[str, Any]],
+    cases: list[Case],
+    deadline_ms: float | None,
+) -> list[dict[str, Any]]:
+    """The multi-HV cases' rows (:func:`joint_row`), in the order they were timed."""
+    n_humans = {c.name: len(c.observations[0].humans) for c in cases}
+    truths = {(item["planner"], item["case"]): item["cycles"] for item in exhaustive_runs}
+    return [
+        joint_row(run_, truths[(run_.planner, run_.case)], n_humans[run_.case], deadline_ms)
+        for run_ in runs
+    ]
 
 
 def _first_known(runs: list[CaseRun], planner: str, case: str) -> int:
@@ -882,7 +1068,33 @@ def format_markdown(document: dict[str, Any]) -> str:
         f"benchmark process {memory['benchmark']:.0f} MB"
     )
     lines.extend(_deadline_lines(document, "- ", targets=True))
+    joint = _joint_lines(document)
+    if joint:
+        lines.extend(["", *joint])
     return "\n".join(lines)
+
+
+def _joint_lines(document: dict[str, Any]) -> list[str]:
+    """The multi-HV cases as a Markdown table (none for documents saved before them)."""
+    rows = document.get("joint") or []
+    if not rows:
+        return []
+    lines = [
+        "| multi-HV case | planner | HVs | median | p95 | p99 | max | cut / overruns "
+        "| answers = exhaustive | cost lost | exhaustive: median / max |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lost = r["cost_lost_rel"]
+        matched = r["checked_cycles"] - r["answer_mismatches"]
+        lines.append(
+            f"| {r['case']} | {r['planner']} | {r['n_humans']} | {r['median_ms']:.1f} | "
+            f"{r['p95_ms']:.0f} | {r['p99_ms']:.0f} | {r['max_ms']:.0f} | "
+            f"{r['cut_cycles']} / {r['overruns']} | {matched} / {r['checked_cycles']} | "
+            f"{'-' if lost is None else f'{100 * lost:.2f} %'} | "
+            f"{r['exhaustive']['median_ms']:.0f} / {r['exhaustive']['max_ms']:.0f} |"
+        )
+    return lines
 
 
 def _loop_budget(loop: dict[str, Any]) -> str:
@@ -1003,6 +1215,14 @@ def format_table(document: dict[str, Any]) -> str:
             f"{deadline['cut_fallbacks']}"
         )
     lines.extend(_deadline_lines(document, ""))
+    for r in document.get("joint") or []:
+        lines.append(
+            f"joint {r['case']:<33}{r['planner']:<8}{r['n_humans']} HVs: median "
+            f"{r['median_ms']:.1f} p95 {r['p95_ms']:.0f} max {r['max_ms']:.0f} ms, cut "
+            f"{r['cut_cycles']}, overruns {r['overruns']}, answers = exhaustive "
+            f"{r['checked_cycles'] - r['answer_mismatches']} / {r['checked_cycles']}, "
+            f"exhaustive median {r['exhaustive']['median_ms']:.0f} ms"
+        )
     lines.append(f"answers match the tight solution: {document['answers_match']}")
     for name, target in document["targets"].items():
         met = {True: "met", False: "NOT met", None: "-"}[target["met"]]

@@ -26,8 +26,10 @@ from .problems import PROBLEM_DIR, Case, observation_to_dict, save_case
 STUDY_MERGE_SEED0 = (("ego.depart_speed_mps", 12.547847), ("human.depart_speed_mps", 11.079147))
 
 #: (scenario, seed, the branch the seed realises, overrides, name suffix): every branch
-#: once, and the merge study's episode ``merge-branch-g000-s000``, whose second cycle
-#: has a cheaper combination only Ipopt solves (it caught a rescue policy that missed it).
+#: once, the merge study's episode ``merge-branch-g000-s000``, whose second cycle has a
+#: cheaper combination only Ipopt solves (it caught a rescue policy that missed it), and
+#: one episode of each multi-HV scenario (its HVs' policies joined by ``-``, as the AV
+#: knows them at the end).
 CASES: tuple[tuple[str, int, str, tuple[tuple[str, object], ...], str], ...] = (
     ("merge", 2, "fast", (), ""),
     ("merge", 0, "keep", (), ""),
@@ -37,7 +39,16 @@ CASES: tuple[tuple[str, int, str, tuple[tuple[str, object], ...], str], ...] = (
     ("intersection", 0, "stop", (), ""),
     ("traffic_light", 2, "red", (), ""),
     ("traffic_light", 0, "green", (), ""),
+    ("merge_stream", 0, "keep-keep-fast", (), ""),
+    ("intersection_two_way", 0, "stop-cross", (), ""),
 )
+
+
+def realised_label(summary: dict[str, object], last: Observation | None) -> str:
+    """The branch an episode realised: the HV's decision, or every HV's policy joined."""
+    if last is not None and len(last.humans) > 1:
+        return "-".join(h.branch or "none" for h in last.humans)
+    return str(summary["hv_decision"])
 
 
 def case_name(scenario_name: str, branch: str, suffix: str = "") -> str:
@@ -76,7 +87,7 @@ def record_case(
         )
 
     result = run_episode(scenario, planner, seed=seed, on_plan=keep)
-    realised = result.summary["hv_decision"]
+    realised = realised_label(result.summary, observations[-1] if observations else None)
     if realised != branch:
         raise RuntimeError(f"{scenario_name} seed {seed} realised '{realised}', not '{branch}'")
     json_ready = [observation_to_dict(o) for o in observations]  # validates the fields

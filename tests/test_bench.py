@@ -47,6 +47,7 @@ def test_recorded_problems_cover_every_branch() -> None:
         ("traffic_light", "green"),
     }
     assert len({c.name for c in cases}) == len(cases) == 8
+    assert not any(c.joint for c in cases)  # the one-HV benchmark's cases only
     study = next(c for c in cases if c.name == "merge_keep_study")
     # the depart speed drawn for merge-branch-g000-s000 [m/s], as the case's file stores it
     assert dict(study.overrides)["ego.depart_speed_mps"] == pytest.approx(12.547847)
@@ -59,6 +60,82 @@ def test_recorded_problems_cover_every_branch() -> None:
         assert (PROBLEM_DIR / f"{case.name}.json").stat().st_size < 100_000
         first = case.observations[0]
         assert observation_from_dict(observation_to_dict(first)) == first
+
+
+def test_recorded_multi_hv_cases_round_trip_every_hv() -> None:
+    """One episode per multi-HV scenario, every HV's observation kept in the file."""
+    cases = load_cases(joint=True)
+    assert {(c.scenario, len(c.observations[0].humans)) for c in cases} == {
+        ("merge_stream", 3),
+        ("intersection_two_way", 2),
+    }
+    assert len(load_cases(joint=None)) == len(load_cases()) + len(cases)
+    for case in cases:
+        settings = case.load_scenario().settings
+        assert len(case.observations) == round(settings.duration_s / settings.planner.period_s)
+        assert (PROBLEM_DIR / f"{case.name}.json").stat().st_size < 100_000  # 64 / 83 kB
+        # the label is every HV's policy as the AV knows it at the end
+        assert case.branch == "-".join(h.branch for h in case.observations[-1].humans)
+        for observation in (case.observations[0], case.observations[-1]):
+            again = observation_from_dict(json.loads(json.dumps(observation_to_dict(observation))))
+            assert again == observation
+            assert len(again.humans) == len(settings.humans)
+
+
+def _cycle(index: int, ms: float, cost: float, u0: float, cut: bool = False) -> bench.CycleRecord:
+    fallback = not math.isfinite(cost)
+    return bench.CycleRecord(index, 0.2 * index, ms, 1, fallback, u0, cost, "", cut, [], False, [])
+
+
+def test_joint_figures_by_hand() -> None:
+    """A multi-HV case at the deadline against its exhaustive replay: answers within the
+    tolerances, losses on cut cycles over the exhaustive total, overruns past the slack,
+    a fallback where the exhaustive search planned."""
+    slack = bench.DEADLINE_SLACK_MS
+    tol = bench.U0_TOL_MPS2
+    run_ = bench.CaseRun("m", "merge_stream", "branch")
+    run_.cycles = [
+        _cycle(0, 20.0, 10.0, 0.5),  # the same answer
+        _cycle(1, 100.0 + slack + 1.0, 12.0, 0.5, cut=True),  # cut: costlier, an overrun
+        _cycle(2, 99.0, math.inf, -2.0, cut=True),  # cut into a fallback
+        _cycle(3, 5.0, 7.0, 0.5 + 2 * tol),  # not cut, another first input: a mismatch
+        _cycle(4, 100.0, 5.0, 0.1, cut=True),  # cut and cheaper: a gain
+        _cycle(5, 3.0, math.inf, -2.0),  # both fell back: a match
+        _cycle(6, 4.0, 3.0, 0.0),  # planned where the exhaustive search fell back
+    ]
+    exhaustive = [
+        {"index": 0, "ms": 900.0, "cost": 10.0 * (1 + 0.5 * bench.COST_TOL_REL), "u0": 0.5},
+        {"index": 1, "ms": 800.0, "cost": 11.0, "u0": 0.5},
+        {"index": 2, "ms": 700.0, "cost": 4.0, "u0": 0.3},
+        {"index": 3, "ms": 600.0, "cost": 7.0, "u0": 0.5},
+        {"index": 4, "ms": 500.0, "cost": 6.5, "u0": 0.2},
+        {"index": 5, "ms": 400.0, "cost": math.inf, "u0": -2.0},
+        {"index": 6, "ms": 300.0, "cost": math.inf, "u0": -2.0},
+    ]
+    for record in exhaustive:
+        record["fallback"] = not math.isfinite(record["cost"])
+    row = bench.joint_row(run_, exhaustive, 3, 100.0)
+    assert row["overruns"] == 1 and row["cut_cycles"] == 3 and row["fallbacks"] == 2
+    assert row["checked_cycles"] == 7
+    assert [m[0] for m in row["mismatched"]] == [1, 2, 3, 4, 6]
+    assert [c["answer"] for c in row["default_cycles"]] == [
+        "match", "mismatch", "mismatch", "mismatch", "mismatch", "match", "mismatch"
+    ]  # fmt: skip
+    assert row["cut_fallbacks"] == 1
+    assert row["cost_lost"] == pytest.approx(12.0 - 11.0)  # cycle 3 is not cut
+    assert row["cost_gained"] == pytest.approx(6.5 - 5.0)
+    total = 10.0 * (1 + 0.5 * bench.COST_TOL_REL) + 11.0 + 4.0 + 7.0 + 6.5
+    assert row["cost_lost_rel"] == pytest.approx(1.0 / total)
+    assert row["exhaustive"]["median_ms"] == pytest.approx(600.0)
+    targets = bench._joint_targets([row])
+    # median of 3, 4, 5, 20, 99, 100, 151 ms
+    assert targets["joint_3hv_median_ms<=10"]["value"] == pytest.approx(20.0)
+    assert targets["joint_3hv_median_ms<=10"]["met"] is False
+    assert targets["joint_3hv_overruns==0"] == {"value": 1, "met": False}
+    assert targets["joint_3hv_answers_match_fraction>=0.99"]["value"] == pytest.approx(2 / 7)
+    assert bench._joint_targets([{**row, "n_humans": 2}]) == {}  # targets are for 3 HVs
+    lines = bench._joint_lines({"joint": [row]})
+    assert lines[-1].startswith("| m | branch | 3 | 20.0 |") and "| 2 / 7 |" in lines[-1]
 
 
 @pytest.fixture(scope="module")
