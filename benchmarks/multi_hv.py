@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from sumo_branch.cosim import run_episode
+from sumo_branch.planners.mpc.joint_planner import PRUNED_METHOD
 from sumo_branch.planners.registry import make_planner
 from sumo_branch.scenario import Scenario, build_scenario, load_scenario
 
@@ -82,7 +83,10 @@ def measure(n_humans: int, seed: int, inf_until_s: float) -> dict[str, Any]:
     scenario = stream(n_humans, math.inf)
     planner = make_planner("branch", scenario)
     result = run_episode(scenario, planner, seed=seed, record_plans=False, stop_at_s=inf_until_s)
-    solves = [len(p.info.get("combinations", [])) for _, p in result.plans]
+    solves = [  # the NLP solves: combinations proven infeasible are listed, not solved
+        sum(c.get("method") != PRUNED_METHOD for c in p.info.get("combinations", []))
+        for _, p in result.plans
+    ]
     row["inf"] = {
         "cycles": len(result.plans),
         "scenarios_max": max(int(p.info.get("scenarios", 1) or 1) for _, p in result.plans),

@@ -278,10 +278,11 @@ def predict_before(
     Returns:
         ``(xi [m], v [m/s])``, each ``n_steps + 1`` long.
     """
-    xi = np.empty(n_steps + 1)
-    v = np.empty(n_steps + 1)
-    xi[0], v[0] = xi_m, v_mps
-    for k in range(n_steps):
-        u = float(policy_acceleration(policy, params, xi[k], v[k], 0.0, 0.0, dt_s))
-        xi[k + 1], v[k + 1] = step(xi[k], v[k], u, dt_s)
-    return xi, v
+    xi_k, v_k = float(xi_m), float(v_mps)  # Python floats: the models' fast path
+    xi, v = [xi_k], [v_k]
+    for _ in range(n_steps):
+        u = float(policy_acceleration(policy, params, xi_k, v_k, 0.0, 0.0, dt_s))
+        xi_k, v_k = step(xi_k, v_k, u, dt_s)
+        xi.append(xi_k)
+        v.append(v_k)
+    return np.array(xi), np.array(v)

@@ -19,6 +19,9 @@ Each cycle:
    most probable scenario first, until no move improves or the deadline
    (``planner.deadline_ms``) stops it. It is not exhaustive (``(N_HV + 1)^S``
    combinations): ``Plan.info`` says how many it solved and whether the deadline cut it.
+   In a stream a combination with a gap no AV trajectory can take (behind a leader it
+   cannot stay behind, ahead of a follower it cannot pass: :mod:`.joint_pruning`) is
+   listed as ``pruned``, not solved.
 4. **The plan**: the first input (shared by every scenario), each scenario's predicted
    AV and HV trajectories with its probability, options and tied steps. Without a solved
    combination: last cycle's plan shifted while it lasts, else comfortable braking
@@ -47,6 +50,7 @@ from ...tree import branching_step, observation_steps, predict_before, steps_lef
 from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, Plan, Trajectory
 from .deadline import Budget
 from .joint_problem import DRIVER_FIELDS, JointPrediction, JointProblem, JointSpec, joint_problem
+from .joint_pruning import GapProof, StreamHv
 from .planner import TreeMpcConfig
 from .solver import (
     IPOPT,
@@ -81,6 +85,19 @@ class _Cycle:
     fixed_v: np.ndarray  # (N + 1, S, H) speeds at the prediction steps
     allowed: list[Option]  # the options the vehicles' positions still allow
     n_real: int  # the tree's scenarios (the rest pad it to a built NLP's size)
+    gaps: GapProof | None = None  # a stream's proof of infeasible gaps (None: none)
+
+    def infeasible(self, options: tuple[Option, ...]) -> str | None:
+        """Why the combination cannot be feasible (``None``: not proven), every column
+        with its option (a padding column is a copy of the first scenario with its
+        option: proven with it)."""
+        if self.gaps is None:
+            return None
+        for column, option in enumerate(options[: self.n_real]):
+            reason = self.gaps.reason(column, option[0])
+            if reason is not None:
+                return f"scenario {column}: {reason}"
+        return None
 
 
 @dataclass
@@ -126,6 +143,8 @@ class JointTreeMpcPlanner:
         self.max_scenarios = 1 if config.prescient else planner.max_scenarios
         self.deadline_ms: float = planner.budget_ms
         self.solver_settings = solver_settings or SolverSettings()
+        #: skip a stream's combinations with a gap proven infeasible (:mod:`.joint_pruning`)
+        self.prune_infeasible = True
         self.humans = scenario.humans
         spec = JointSpec.from_scenario(scenario, 1)
         self.reacting = spec.reacting
@@ -152,6 +171,9 @@ class JointTreeMpcPlanner:
         self._qp_worst_ms: dict[int, float] = {}
         self._incumbent_options: tuple[Option, ...] | None = None
         self._incumbent_cost = math.inf
+        # this cycle's rollouts by (modes, pi_before mask, predecessors): the same
+        # scenario in the reduced and the whole tree, and a padding copy, rolls once
+        self._rolled: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
         #: the tree sizes with a built NLP: powers of two up to max_scenarios (a tree is
         #: padded to the next one), built now so that no cycle pays for a construction
         self.sizes = sorted({min(2**i, self.max_scenarios) for i in range(8)})
@@ -214,6 +236,7 @@ class JointTreeMpcPlanner:
 
     # -- one cycle ----------------------------------------------------------------------
     def _plan(self, observation: Observation, start: float, budget: Budget) -> Plan:
+        self._rolled = {}  # this cycle's stream rollouts (_fixed_trajectories)
         modes = self._all_modes(observation)
         whole = JointTree.build(
             modes, self.n_steps, self.max_scenarios, tie_all=self.config.tie_all
@@ -271,6 +294,10 @@ class JointTreeMpcPlanner:
             set_wall_deadline(budget.wall_time_s() - qp_s)
         free_cost: float | None = None  # the free road's optimum: no combination is lower
         for options in self._candidates(cycle):
+            reason = cycle.infeasible(options)
+            if reason is not None:
+                tried.append(_pruned_record(tree, options, reason))
+                continue
             if best is not None and not budget.fits(self._expected_ms(tree.n_columns)):
                 return best, tried, True
             if not budget.fits():
@@ -284,9 +311,10 @@ class JointTreeMpcPlanner:
                         free_cost = self._free_road_cost(cycle, best)
                     if best.cost <= free_cost + 1e-6 * max(1.0, abs(free_cost)):
                         return best, tried, False  # the HVs cost nothing: optimal
-        if best is None and tried and budget.fits():
+        solves = [c for c in tried if c["method"] != PRUNED_METHOD]
+        if best is None and solves and budget.fits():
             # no SQP try solved: Ipopt (robust from any guess, slower) on the first
-            first = tuple(tuple(o) for o in tried[0]["options"])
+            first = tuple(tuple(o) for o in solves[0]["options"])
             solved = self._solve(cycle, first, None, t_s, IPOPT)
             tried.append(self._record(tree, solved))
             if solved.result.success:
@@ -371,7 +399,44 @@ class JointTreeMpcPlanner:
             base["fixed_xi"] = fixed_xi.reshape(fixed_xi.shape[0], s_n * h_n)
             base.update(self._tube_values(fixed_xi.shape[0]))
         allowed = self._allowed(observation, real)
-        return _Cycle(tree, problem, base, fixed_xi, fixed_v, allowed, real.n_columns)
+        gaps = self._gap_proof(problem, observation, tree, fixed_xi, fixed_v)
+        return _Cycle(tree, problem, base, fixed_xi, fixed_v, allowed, real.n_columns, gaps)
+
+    def _gap_proof(
+        self,
+        problem: JointProblem,
+        observation: Observation,
+        tree: JointTree,
+        fixed_xi: np.ndarray,
+        fixed_v: np.ndarray,
+    ) -> GapProof | None:
+        """The stream's proof of infeasible gaps (:mod:`.joint_pruning`); ``None`` at a
+        crossing or with the proof switched off."""
+        if not self.reacting or not self.prune_infeasible:
+            return None
+        length_0 = self.humans[0].settings.length_m
+        hvs = [
+            StreamHv(
+                present=seen.state is not None,
+                brake_limit_mps2=human.settings.driver.params().brake_limit_mps2,
+                length_shift_m=human.settings.length_m - length_0,
+                offset_m=self.scenario.ego_conflict.s_conflict_m - human.ego_conflict.s_conflict_m,
+            )
+            for human, seen in zip(self.humans, observation.humans, strict=True)
+        ]
+        ego = observation.ego
+        return GapProof(
+            problem.spec,
+            problem.kind,
+            problem.spec.humans[0].geometry,
+            (ego.xi_m, ego.v_mps),
+            fixed_xi,
+            fixed_v,
+            tree.hv_before,
+            self.stream,
+            hvs,
+            self.solver_settings.feasibility_tol,
+        )
 
     def _tube_values(self, rows: int) -> dict[str, np.ndarray]:
         """Every HV's tube at the horizon's SUMO steps (``rows`` of ``fixed_xi``), against
@@ -528,21 +593,27 @@ class JointTreeMpcPlanner:
                 for i in range(h_n)
             ]
         for s in range(s_n):
-            policies = []
-            for human, mode in zip(self.humans, tree.modes(s), strict=True):
-                policies.append(next(p for p in human.policies if p.name == mode))
-            xs, vs = _roll_stream(
-                self.humans,
-                humans,
-                policies,
-                tree.hv_before[:, s, :],
-                ahead_of,
-                self.n_steps,
-                self.dt_s,
-                substeps,
-            )
-            xi[:, s, :] = xs
-            v[:, s, :] = vs
+            modes = tree.modes(s)
+            before = tree.hv_before[:, s, :]
+            # a scenario already rolled this cycle (the reduced tree's, a padding copy)
+            key = (modes, before.tobytes(), tuple(ahead_of))
+            rolled = self._rolled.get(key)
+            if rolled is None:
+                policies = []
+                for human, mode in zip(self.humans, modes, strict=True):
+                    policies.append(next(p for p in human.policies if p.name == mode))
+                rolled = _roll_stream(
+                    self.humans,
+                    humans,
+                    policies,
+                    before,
+                    ahead_of,
+                    self.n_steps,
+                    self.dt_s,
+                    substeps,
+                )
+                self._rolled[key] = rolled
+            xi[:, s, :], v[:, s, :] = rolled
         return xi, v
 
     # -- the search ---------------------------------------------------------------------
@@ -852,6 +923,23 @@ class JointTreeMpcPlanner:
         )
 
 
+#: ``Plan.info["combinations"]``'s method of a combination proven infeasible (not solved).
+PRUNED_METHOD = "none"
+
+
+def _pruned_record(tree: JointTree, options: tuple[Option, ...], reason: str) -> dict[str, Any]:
+    """A combination skipped by the proof, as ``Plan.info["combinations"]`` lists it."""
+    return {
+        "scenarios": tree.n_columns,
+        "options": [list(o) for o in options],
+        "status": f"pruned: {reason}",
+        "method": PRUNED_METHOD,
+        "cost": None,
+        "solve_ms": 0.0,
+        "iterations": 0,
+    }
+
+
 def _front_to_back(ahead_of: list[int]) -> list[int]:
     """The stream's HVs from its head to its tail (from the predecessor map)."""
     heads = [i for i, a in enumerate(ahead_of) if a < 0]
@@ -894,38 +982,45 @@ def _roll_stream(
         input of each step) and speeds ``(N + 1, H)``.
     """
     h_n = len(humans)
-    xi = np.full(h_n, _ABSENT_XI_M)
-    v = np.zeros(h_n)
-    present = np.zeros(h_n, dtype=bool)
+    # on Python floats (the models' fast path; the same IEEE arithmetic as NumPy's), the
+    # positions within each step filled in by one array expression at the end
+    xi = [_ABSENT_XI_M] * h_n
+    v = [0.0] * h_n
+    present = [False] * h_n
     for i, observed in enumerate(seen):
         if observed.state is not None:
             xi[i], v[i], present[i] = observed.state.xi_m, observed.state.v_mps, True
     drivers = [h.settings.driver.params() for h in humans]
-    xs = np.full((n_steps * substeps + 1, h_n), _ABSENT_XI_M)
-    vs = np.zeros((n_steps + 1, h_n))
-    xs[0], vs[0] = xi, v
+    before_now = before.tolist()
+    xi_steps, v_steps, u_steps = [list(xi)], [list(v)], []
     for k in range(n_steps):
-        u = np.zeros(h_n)
+        u = [0.0] * h_n
         for i in range(h_n):
             if not present[i]:
                 continue
             j = ahead_of[i]
-            # Python floats (not NumPy's): the models' fast path, the same arithmetic
-            lead = (float(xi[j]), float(v[j])) if j >= 0 and present[j] else None
-            policy = humans[i].policy_before if before[k, i] else policies[i]
-            xi_i, v_i = float(xi[i]), float(v[i])
+            lead = (xi[j], v[j]) if j >= 0 and present[j] else None
+            policy = humans[i].policy_before if before_now[k][i] else policies[i]
             u[i] = float(
-                policy_acceleration(policy, drivers[i], xi_i, v_i, 0.0, 0.0, dt_s, hv_ahead=lead)
-            )
-        for m in range(1, substeps + 1):
-            tau = dt_s * m / substeps
-            xs[k * substeps + m] = np.where(
-                present, xi + v * tau + 0.5 * u * tau * tau, _ABSENT_XI_M
+                policy_acceleration(policy, drivers[i], xi[i], v[i], 0.0, 0.0, dt_s, hv_ahead=lead)
             )
         for i in range(h_n):
             if present[i]:
                 xi[i], v[i] = step(xi[i], v[i], u[i], dt_s)
-        vs[k + 1] = v
+        u_steps.append(u)
+        xi_steps.append(list(xi))
+        v_steps.append(list(v))
+    xi_k = np.array(xi_steps[:-1])[:, None, :]  # (N, 1, H)
+    v_k = np.array(v_steps[:-1])[:, None, :]
+    u_k = np.array(u_steps)[:, None, :]
+    tau = (dt_s * np.arange(1, substeps + 1) / substeps)[None, :, None]  # (1, S, 1)
+    inside = np.where(
+        np.array(present)[None, None, :], xi_k + v_k * tau + 0.5 * u_k * tau * tau, _ABSENT_XI_M
+    )
+    xs = np.empty((n_steps * substeps + 1, h_n))
+    xs[0] = xi_steps[0]
+    xs[1:] = inside.reshape(n_steps * substeps, h_n)
+    vs = np.array(v_steps)
     return xs, vs
 
 

@@ -113,8 +113,8 @@ class OrderRelaxations:
         n = spec.n_steps
         self._relax = np.broadcast_to(np.asarray(values.relax, dtype=float), (spec.n_branches,))
         x0_a = np.asarray(values.x0_a, dtype=float).ravel()
-        self.greedy = _av_profile(spec, x0_a[0], x0_a[1], accelerate=True)
-        self.braking = _av_profile(spec, x0_a[0], x0_a[1], accelerate=False)
+        self.greedy = av_profile(spec, x0_a[0], x0_a[1], accelerate=True)
+        self.braking = av_profile(spec, x0_a[0], x0_a[1], accelerate=False)
         self._taus = spec.dt_s * np.arange(1, spec.substeps + 1) / spec.substeps
         self._greedy_at = self.greedy.positions(self._taus)
         self._braking_at = self.braking.positions(self._taus)
@@ -290,7 +290,7 @@ class _Profile:
         return self.xi[:n, None] + self.v[:n, None] * taus + 0.5 * self.u[:, None] * taus**2
 
 
-def _av_profile(spec: ProblemSpec, xi0: float, v0: float, accelerate: bool) -> _Profile:
+def av_profile(spec: ProblemSpec, xi0: float, v0: float, accelerate: bool) -> _Profile:
     """The greedy (``accelerate``) or braking AV profile within the NLP's bounds."""
     n, dt = spec.n_steps, spec.dt_s
     a_max, b_max, v_max = spec.accel_max_mps2, spec.brake_max_mps2, spec.v_max_mps
