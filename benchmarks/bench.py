@@ -345,6 +345,7 @@ def joint_row(
     limit = math.inf if deadline_ms is None else deadline_ms + DEADLINE_SLACK_MS
     mismatched: list[list[Any]] = []
     checked = 0
+    same_u0 = 0  # both planned, the same first input (the costs may be of other trees)
     lost = gained = total = 0.0
     cut_fallbacks = 0
     for r in records:
@@ -356,6 +357,8 @@ def joint_row(
         checked += 1
         ok, du0, dcost = _joint_matches(r, truth)
         r["answer"] = "match" if ok else "mismatch"
+        planned = not r["fallback"] and not truth["fallback"] and math.isfinite(truth["cost"])
+        same_u0 += bool(planned and du0 <= U0_TOL_MPS2)
         if not ok:
             mismatched.append([r["index"], _finite(round(du0, 6)), _finite(round(dcost, 6))])
         if math.isfinite(truth["cost"]) and not truth["fallback"]:
@@ -385,6 +388,7 @@ def joint_row(
         "fallbacks": int(sum(bool(r["fallback"]) for r in records)),
         "checked_cycles": checked,
         "answer_mismatches": len(mismatched),
+        "same_first_input": same_u0,
         # [cycle, |du0| [m/s^2], relative cost difference] of each mismatch
         "mismatched": mismatched,
         "cost_lost": lost,
@@ -1081,8 +1085,8 @@ def _joint_lines(document: dict[str, Any]) -> list[str]:
         return []
     lines = [
         "| multi-HV case | planner | HVs | median | p95 | p99 | max | cut / overruns "
-        "| answers = exhaustive | cost lost | exhaustive: median / max |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| answers = exhaustive | same first input | cost lost | exhaustive: median / max |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lost = r["cost_lost_rel"]
@@ -1091,6 +1095,7 @@ def _joint_lines(document: dict[str, Any]) -> list[str]:
             f"| {r['case']} | {r['planner']} | {r['n_humans']} | {r['median_ms']:.1f} | "
             f"{r['p95_ms']:.0f} | {r['p99_ms']:.0f} | {r['max_ms']:.0f} | "
             f"{r['cut_cycles']} / {r['overruns']} | {matched} / {r['checked_cycles']} | "
+            f"{r.get('same_first_input', '-')} | "
             f"{'-' if lost is None else f'{100 * lost:.2f} %'} | "
             f"{r['exhaustive']['median_ms']:.0f} / {r['exhaustive']['max_ms']:.0f} |"
         )

@@ -121,6 +121,9 @@ def test_joint_figures_by_hand() -> None:
     assert [c["answer"] for c in row["default_cycles"]] == [
         "match", "mismatch", "mismatch", "mismatch", "mismatch", "match", "mismatch"
     ]  # fmt: skip
+    # the first input within the tolerance where both planned: cycles 0 and 1 (2, 5, 6: a
+    # fallback on one side or both; 3 and 4 another input)
+    assert row["same_first_input"] == 2
     assert row["cut_fallbacks"] == 1
     assert row["cost_lost"] == pytest.approx(12.0 - 11.0)  # cycle 3 is not cut
     assert row["cost_gained"] == pytest.approx(6.5 - 5.0)
