@@ -19,9 +19,9 @@ Each cycle:
    most probable scenario first, until no move improves or the deadline
    (``planner.deadline_ms``) stops it. It is not exhaustive (``(N_HV + 1)^S``
    combinations): ``Plan.info`` says how many it solved and whether the deadline cut it.
-   In a stream a combination with a gap no AV trajectory can take (behind a leader it
-   cannot stay behind, ahead of a follower it cannot pass: :mod:`.joint_pruning`) is
-   listed as ``pruned``, not solved.
+   A combination with an option no AV trajectory can take (in a stream behind a leader
+   it cannot stay behind or ahead of a follower it cannot pass; at a crossing ahead of or
+   behind a fixed HV: :mod:`.joint_pruning`) is listed as ``pruned``, not solved.
 4. **The plan**: the first input (shared by every scenario), each scenario's predicted
    AV and HV trajectories with its probability, options and tied steps. Without a solved
    combination: last cycle's plan shifted while it lasts, else comfortable braking
@@ -50,7 +50,7 @@ from ...tree import branching_step, observation_steps, predict_before, steps_lef
 from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, Plan, Trajectory
 from .deadline import Budget
 from .joint_problem import DRIVER_FIELDS, JointPrediction, JointProblem, JointSpec, joint_problem
-from .joint_pruning import GapProof, StreamHv
+from .joint_pruning import CrossingProof, GapProof, StreamHv
 from .planner import TreeMpcConfig
 from .solver import (
     IPOPT,
@@ -85,16 +85,16 @@ class _Cycle:
     fixed_v: np.ndarray  # (N + 1, S, H) speeds at the prediction steps
     allowed: list[Option]  # the options the vehicles' positions still allow
     n_real: int  # the tree's scenarios (the rest pad it to a built NLP's size)
-    gaps: GapProof | None = None  # a stream's proof of infeasible gaps (None: none)
+    proof: GapProof | CrossingProof | None = None  # of infeasible options (None: none)
 
     def infeasible(self, options: tuple[Option, ...]) -> str | None:
         """Why the combination cannot be feasible (``None``: not proven), every column
         with its option (a padding column is a copy of the first scenario with its
         option: proven with it)."""
-        if self.gaps is None:
+        if self.proof is None:
             return None
         for column, option in enumerate(options[: self.n_real]):
-            reason = self.gaps.reason(column, option[0])
+            reason = self.proof.reason(column, option)
             if reason is not None:
                 return f"scenario {column}: {reason}"
         return None
@@ -143,7 +143,7 @@ class JointTreeMpcPlanner:
         self.max_scenarios = 1 if config.prescient else planner.max_scenarios
         self.deadline_ms: float = planner.budget_ms
         self.solver_settings = solver_settings or SolverSettings()
-        #: skip a stream's combinations with a gap proven infeasible (:mod:`.joint_pruning`)
+        #: skip combinations with an option proven infeasible (:mod:`.joint_pruning`)
         self.prune_infeasible = True
         self.humans = scenario.humans
         spec = JointSpec.from_scenario(scenario, 1)
@@ -399,32 +399,44 @@ class JointTreeMpcPlanner:
             base["fixed_xi"] = fixed_xi.reshape(fixed_xi.shape[0], s_n * h_n)
             base.update(self._tube_values(fixed_xi.shape[0]))
         allowed = self._allowed(observation, real)
-        gaps = self._gap_proof(problem, observation, tree, fixed_xi, fixed_v)
-        return _Cycle(tree, problem, base, fixed_xi, fixed_v, allowed, real.n_columns, gaps)
+        proof = self._proof(problem, observation, tree, base, fixed_xi, fixed_v)
+        return _Cycle(tree, problem, base, fixed_xi, fixed_v, allowed, real.n_columns, proof)
 
-    def _gap_proof(
+    def _proof(
         self,
         problem: JointProblem,
         observation: Observation,
         tree: JointTree,
+        base: dict[str, Any],
         fixed_xi: np.ndarray,
         fixed_v: np.ndarray,
-    ) -> GapProof | None:
-        """The stream's proof of infeasible gaps (:mod:`.joint_pruning`); ``None`` at a
-        crossing or with the proof switched off."""
-        if not self.reacting or not self.prune_infeasible:
+    ) -> GapProof | CrossingProof | None:
+        """The cycle's proof of infeasible options (:mod:`.joint_pruning`): a stream's
+        gaps, a crossing's orders; ``None`` with the proof switched off."""
+        if not self.prune_infeasible:
             return None
+        ego = observation.ego
+        if not self.reacting:
+            return CrossingProof(
+                problem.spec,
+                problem.kind,
+                (ego.xi_m, ego.v_mps),
+                fixed_xi,
+                [bool(modes.present) for modes in tree.humans],  # the NLP's fixed_on
+                base.get("tube_early"),
+                base.get("tube_late"),
+                self.solver_settings.feasibility_tol,
+            )
         length_0 = self.humans[0].settings.length_m
         hvs = [
             StreamHv(
-                present=seen.state is not None,
+                present=bool(modes.present),  # the NLP's leader_on / react_on
                 brake_limit_mps2=human.settings.driver.params().brake_limit_mps2,
                 length_shift_m=human.settings.length_m - length_0,
                 offset_m=self.scenario.ego_conflict.s_conflict_m - human.ego_conflict.s_conflict_m,
             )
-            for human, seen in zip(self.humans, observation.humans, strict=True)
+            for human, modes in zip(self.humans, tree.humans, strict=True)
         ]
-        ego = observation.ego
         return GapProof(
             problem.spec,
             problem.kind,

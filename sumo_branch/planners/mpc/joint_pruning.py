@@ -1,5 +1,5 @@
-"""Sound pruning of a stream's gap options: the one-HV relaxation (:mod:`.pruning`) per
-scenario and gap.
+"""Sound pruning of the joint tree's order options: the one-HV relaxation
+(:mod:`.pruning`) per scenario and option.
 
 In a stream (the merge kind) a scenario's option is the AV's gap ``g``: behind the
 stream's HV ``g - 1`` (the *leader*, whose trajectory the planner fixes before the solve)
@@ -17,8 +17,13 @@ the NLP's bounds lies between the braking and the greedy profile
   lower bound on its positions, and the rows' lower bounds on the AV's position are
   monotone in the HV's, so the greedy profile failing them proves the gap infeasible.
 
-A combination is skipped when any column's option is proven infeasible (the padding
-columns included: they carry the first scenario's option and rows); the proof accepts
+At a crossing (:class:`CrossingProof`) every HV's trajectory is fixed: its rows under the
+option's order (with the tube the NLP adds) are exact bounds on the AV's position, upper
+(behind: the braking profile must meet them, and the terminal row its stopping point)
+or lower (ahead: the greedy profile must).
+
+A combination is skipped when any column's option is proven infeasible (a padding
+column is a copy of the first scenario with its option); the proof accepts
 violations up to the solver's feasibility tolerance, like its own check, so no
 combination a solve could return as feasible is skipped.
 """
@@ -104,8 +109,10 @@ class GapProof:
         self._n, self._m = n, m
         self._cache: dict[tuple[int, int], str | None] = {}
 
-    def reason(self, column: int, gap: int) -> str | None:
-        """Why gap ``gap`` is infeasible in scenario ``column`` (``None``: not proven)."""
+    def reason(self, column: int, option: tuple[int, ...]) -> str | None:
+        """Why the gap ``option[0]`` is infeasible in scenario ``column`` (``None``: not
+        proven)."""
+        gap = option[0]
         key = (column, gap)
         if key not in self._cache:
             self._cache[key] = self._prove(column, gap)
@@ -158,3 +165,87 @@ class GapProof:
             out[k * m + 1 : (k + 1) * m + 1] = xi_k + v_k * self._taus + 0.5 * u * self._taus**2
             xi_k, v_k = step(xi_k, v_k, u, dt)
         return out
+
+
+class CrossingProof:
+    """Which order options of which scenarios no AV trajectory satisfies, at crossings
+    (one cycle; every HV's trajectory fixed by the parameters).
+
+    Args:
+        spec: the joint NLP's spec.
+        kind: the conflict kind (its rules).
+        x0_a: the AV's position [m] and speed [m/s] now.
+        fixed_xi: ``(N * substeps + 1, S, H)`` every HV's fixed positions [m].
+        present: per HV, on the network (else its rows are off).
+        tube_early: ``(N * substeps + 1, H)`` the tube the rows add ahead [m] (``None``: 0).
+        tube_late: the same behind [m] (``None``: 0).
+        feasibility_tol: violations up to this are accepted as feasible [m].
+    """
+
+    def __init__(
+        self,
+        spec: JointSpec,
+        kind: ConflictKind,
+        x0_a: tuple[float, float],
+        fixed_xi: np.ndarray,
+        present: list[bool],
+        tube_early: np.ndarray | None,
+        tube_late: np.ndarray | None,
+        feasibility_tol: float,
+    ) -> None:
+        self.spec = spec
+        self._kind = kind
+        self._fixed_xi = fixed_xi
+        self._present = present
+        zeros = np.zeros((fixed_xi.shape[0], len(present)))
+        self._tube = {
+            AHEAD: zeros if tube_early is None else tube_early,
+            BEHIND: zeros if tube_late is None else -tube_late,
+        }
+        self._tol = feasibility_tol + _ROUNDING_M
+        m = spec.substeps
+        taus = spec.dt_s * np.arange(1, m + 1) / m
+        greedy = av_profile(spec, x0_a[0], x0_a[1], accelerate=True)
+        braking = av_profile(spec, x0_a[0], x0_a[1], accelerate=False)
+        self._greedy_at = greedy.positions(taus).ravel()
+        self._braking_at = braking.positions(taus).ravel()
+        v_end = float(braking.v[spec.n_steps])
+        # the nearest stopping point any AV trajectory can have at the horizon's end
+        self._stop_end = float(braking.xi[spec.n_steps]) + v_end * v_end / (
+            2.0 * spec.comfort_brake_mps2
+        )
+        self._m = m
+        self._cache: dict[tuple[int, int, int], str | None] = {}
+
+    def reason(self, column: int, option: tuple[int, ...]) -> str | None:
+        """Why ``option`` (per HV 1: the AV ahead, 0: behind) is infeasible in scenario
+        ``column`` (``None``: not proven)."""
+        for i, ahead in enumerate(option):
+            if not self._present[i]:
+                continue
+            key = (column, i, ahead)
+            if key not in self._cache:
+                self._cache[key] = self._prove(column, i, AHEAD if ahead else BEHIND)
+            if self._cache[key] is not None:
+                return self._cache[key]
+        return None
+
+    def _prove(self, s: int, i: int, order: str) -> str | None:
+        human = self.spec.humans[i]
+        rule = self._kind.rule(human.geometry, order, None)
+        if rule is None:
+            return None
+        tol, margin = self._tol, SAFETY_MARGIN_M
+        xi_t = self._fixed_xi[:, s, i] + self._tube[order][:, i]
+        lower, upper = rule.av_bounds(xi_t[1:], tol, margin)
+        offset = human.ego_offset_m
+        for violated, what in (
+            (self._greedy_at + offset < lower, "cannot be ahead of"),
+            (self._braking_at + offset > upper, "cannot stay behind"),
+        ):
+            if violated.any():
+                row = int(np.argmax(violated)) + 1
+                return f"{what} HV {i} at t+{row * self.spec.dt_s / self._m:.1f} s"
+        if self._stop_end + offset > rule.terminal_bound(float(xi_t[-1]), tol, margin):
+            return f"cannot stop before HV {i}'s conflict in time"
+        return None
