@@ -18,6 +18,9 @@ reports, per scenario and planner:
   the same problem (:func:`benchmarks.reference.tight_solution`);
 - the ratio reference / default, cycle by cycle on the cycles both ran (median of the
   ratios);
+- on the multi-HV cases (the joint tree, Branch MPC), the deadline route against the
+  exhaustive search (``deadline_ms = inf``) cycle by cycle: times, cuts, overruns, the
+  cycles with its answer (:func:`joint_row`);
 - the closed-loop real-time factor of one episode per scenario (Branch MPC, SUMO in the
   loop; median wall time of :data:`LOOP_REPEATS` runs of the same episode) and the peak
   memory (``ru_maxrss``) of the worker that ran them.
@@ -345,8 +348,7 @@ def joint_row(
     limit = math.inf if deadline_ms is None else deadline_ms + DEADLINE_SLACK_MS
     mismatched: list[list[Any]] = []
     checked = 0
-    same_u0 = 0  # both planned, the same first input (the costs may be of other trees)
-    lost = gained = total = 0.0
+    same_u0 = 0  # both planned, the same first input
     cut_fallbacks = 0
     for r in records:
         r["overrun"] = bool(r["ms"] > limit)
@@ -361,16 +363,15 @@ def joint_row(
         same_u0 += bool(planned and du0 <= U0_TOL_MPS2)
         if not ok:
             mismatched.append([r["index"], _finite(round(du0, 6)), _finite(round(dcost, 6))])
-        if math.isfinite(truth["cost"]) and not truth["fallback"]:
-            total += abs(truth["cost"])
-            if not r.get("deadline_cut"):
-                continue  # as for one HV: only a cut cycle's loss is the deadline's
-            if r["fallback"] or not math.isfinite(r["cost"]):
-                cut_fallbacks += 1
-            else:
-                diff = r["cost"] - truth["cost"]
-                lost += max(diff, 0.0)
-                gained += max(-diff, 0.0)
+        # No cost lost is summed: a cut cycle's plan may come from the reduced tree (the
+        # most probable scenario alone), whose cost is not the whole tree's expectation.
+        truth_planned = math.isfinite(truth["cost"]) and not truth["fallback"]
+        if (
+            truth_planned
+            and r.get("deadline_cut")
+            and (r["fallback"] or not math.isfinite(r["cost"]))
+        ):
+            cut_fallbacks += 1
     truth_ms = np.array([r["ms"] for r in exhaustive], dtype=float)
     return {
         "case": run_.case,
@@ -391,10 +392,6 @@ def joint_row(
         "same_first_input": same_u0,
         # [cycle, |du0| [m/s^2], relative cost difference] of each mismatch
         "mismatched": mismatched,
-        "cost_lost": lost,
-        "cost_gained": gained,
-        "cost_exhaustive_total": total,
-        "cost_lost_rel": lost / total if total > 0 else None,
         "cut_fallbacks": cut_fallbacks,
         "exhaustive": {
             "median_ms": float(np.median(truth_ms)) if truth_ms.size else None,
@@ -1085,18 +1082,16 @@ def _joint_lines(document: dict[str, Any]) -> list[str]:
         return []
     lines = [
         "| multi-HV case | planner | HVs | median | p95 | p99 | max | cut / overruns "
-        "| answers = exhaustive | same first input | cost lost | exhaustive: median / max |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| answers = exhaustive | same first input | exhaustive: median / max |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        lost = r["cost_lost_rel"]
         matched = r["checked_cycles"] - r["answer_mismatches"]
         lines.append(
             f"| {r['case']} | {r['planner']} | {r['n_humans']} | {r['median_ms']:.1f} | "
             f"{r['p95_ms']:.0f} | {r['p99_ms']:.0f} | {r['max_ms']:.0f} | "
             f"{r['cut_cycles']} / {r['overruns']} | {matched} / {r['checked_cycles']} | "
             f"{r.get('same_first_input', '-')} | "
-            f"{'-' if lost is None else f'{100 * lost:.2f} %'} | "
             f"{r['exhaustive']['median_ms']:.0f} / {r['exhaustive']['max_ms']:.0f} |"
         )
     return lines

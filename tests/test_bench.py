@@ -89,8 +89,8 @@ def _cycle(index: int, ms: float, cost: float, u0: float, cut: bool = False) -> 
 
 def test_joint_figures_by_hand() -> None:
     """A multi-HV case at the deadline against its exhaustive replay: answers within the
-    tolerances, losses on cut cycles over the exhaustive total, overruns past the slack,
-    a fallback where the exhaustive search planned."""
+    tolerances, the same first input, overruns past the slack, a cut into a fallback
+    where the exhaustive search planned."""
     slack = bench.DEADLINE_SLACK_MS
     tol = bench.U0_TOL_MPS2
     run_ = bench.CaseRun("m", "merge_stream", "branch")
@@ -125,10 +125,7 @@ def test_joint_figures_by_hand() -> None:
     # fallback on one side or both; 3 and 4 another input)
     assert row["same_first_input"] == 2
     assert row["cut_fallbacks"] == 1
-    assert row["cost_lost"] == pytest.approx(12.0 - 11.0)  # cycle 3 is not cut
-    assert row["cost_gained"] == pytest.approx(6.5 - 5.0)
-    total = 10.0 * (1 + 0.5 * bench.COST_TOL_REL) + 11.0 + 4.0 + 7.0 + 6.5
-    assert row["cost_lost_rel"] == pytest.approx(1.0 / total)
+    assert "cost_lost" not in row  # a cut cycle's cost may be of the reduced tree
     assert row["exhaustive"]["median_ms"] == pytest.approx(600.0)
     targets = bench._joint_targets([row])
     # median of 3, 4, 5, 20, 99, 100, 151 ms
