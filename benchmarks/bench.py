@@ -320,15 +320,7 @@ def _joint_matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool,
 
     Both fell back (no plan either way): a match; one did: a mismatch.
     """
-    solved = not record["fallback"] and math.isfinite(record["cost"])
-    truth_solved = not truth["fallback"] and math.isfinite(truth["cost"])
-    if not truth_solved:
-        return not solved, 0.0, 0.0
-    if not solved:
-        return False, math.inf, math.inf
-    du0 = abs(record["u0"] - truth["u0"])
-    dcost = abs(record["cost"] - truth["cost"]) / max(abs(truth["cost"]), 1.0)
-    return du0 <= U0_TOL_MPS2 and dcost <= COST_TOL_REL, du0, dcost
+    return _compare(record, truth, not truth["fallback"] and math.isfinite(truth["cost"]))
 
 
 def joint_row(
@@ -489,8 +481,16 @@ def calibrate(runs: int = CALIBRATION_RUNS) -> dict[str, Any]:
 # -- statistics -------------------------------------------------------------------------
 def _matches(record: dict[str, Any], truth: dict[str, Any]) -> tuple[bool, float, float]:
     """Whether a cycle's answer matches the tight solution; ``(ok, |du0|, dcost_rel)``."""
+    return _compare(record, truth, truth["orders"] is not None)
+
+
+def _compare(
+    record: dict[str, Any], truth: dict[str, Any], truth_planned: bool
+) -> tuple[bool, float, float]:
+    """A cycle's answer against a reference answer; ``(ok, |du0|, dcost_rel)``: without a
+    reference plan only a fallback matches."""
     solved = not record["fallback"] and math.isfinite(record["cost"])
-    if truth["orders"] is None:
+    if not truth_planned:
         return (not solved), 0.0, 0.0
     if not solved:
         return False, math.inf, math.inf
