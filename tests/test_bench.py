@@ -344,3 +344,24 @@ def test_deadline_figures_by_hand() -> None:
     assert stats["cost_exhaustive_total"] == pytest.approx(9.0 + 11.0 + 4.0 + 6.0 + 6.5)
     assert stats["cost_lost_rel"] == pytest.approx(1.0 / 36.5)
     assert stats["cost_lost_max_rel"] == pytest.approx(1.0 / 11.0)
+
+
+def test_a_multi_hv_case_end_to_end_against_its_exhaustive_replay() -> None:
+    """The joint route's pieces on the first cycles of the recorded crossing episode: the
+    exhaustive replay in a worker's function, a second exhaustive replay in this process
+    (the search is deterministic without a deadline: every answer matches — what the
+    comparison rests on), the replay at the deadline, the rows and a table line (the full
+    run replays every cycle)."""
+    case = next(c for c in load_cases(joint=True) if c.scenario == "intersection_two_way")
+    cycles = 3
+    exhaustive = bench.exhaustive_case((case.name, "branch", cycles))["cycles"]
+    assert [c["index"] for c in exhaustive] == list(range(cycles))
+    again = bench.time_default(case, "branch", limit=cycles, deadline_ms=math.inf)
+    same = bench.joint_row(again, exhaustive, 2, None)
+    assert same["checked_cycles"] == same["same_first_input"] == cycles
+    assert same["answer_mismatches"] == 0 and same["cut_cycles"] == 0
+    timed = bench.time_default(case, "branch", limit=cycles, deadline_ms=bench.DEADLINE_MS)
+    row = bench.joint_row(timed, exhaustive, 2, bench.DEADLINE_MS)
+    assert row["checked_cycles"] == cycles and row["n_humans"] == 2
+    assert row["overruns"] == 0
+    assert bench._joint_lines({"joint": [row]})[-1].startswith(f"| {case.name} | branch | 2 |")
