@@ -21,8 +21,8 @@ Decision variables per stage ``k`` (the order HPIPM and every OCP solver expects
 applied in scenario ``s`` is ``u[k, s] = sum_r T[k, s, r] W[k, r]`` with the tree's
 one-hot tie matrix ``T`` (a parameter), the observation ties as a substitution, as in
 the one-HV problem (:mod:`.problem`); ``X[k]``, per scenario: the AV's position and
-speed (``0 <= v <= v_max``), the input applied in the step before (jerk), the reacting
-HV's position and speed.
+speed (``0 <= v <= v_max``), the input applied in the step before (jerk), and where the
+kind has a reacting HV (a stream) its position and speed.
 
 Orders are parameters, not structure: per fixed HV and scenario both rows of the kind's
 rule (:mod:`sumo_branch.kinds.safety`) are present, the chosen order's active and the
@@ -231,7 +231,9 @@ class JointProblem:
         self.params = _Blocks("p_")
         p = {name: self.params.add(name, rows, cols) for name, rows, cols in self.layout()}
         pvec = self.params.vector()
-        self.stage_size = s_n + s_n * _COLUMN_SIZE
+        self.state_names = _STATE_NAMES if spec.reacting else _STATE_NAMES[:3]
+        column_size = len(self.state_names)
+        self.stage_size = s_n + s_n * column_size
         state = self._initial_state(p)
         variables, rows, equality = [], [], []
         stage_ng: list[int] = []
@@ -241,16 +243,16 @@ class JointProblem:
         for k in range(n):
             w = ca.SX.sym(f"W_{k}", s_n)
             u, ur, nxt, stage_costs, tie = self._transition(k, state, w, p, clip=False)
-            x_next = ca.SX.sym(f"X_{k + 1}", s_n * _COLUMN_SIZE)
+            x_next = ca.SX.sym(f"X_{k + 1}", s_n * column_size)
             variables += [w, x_next]
-            gap = x_next - _flatten(nxt)
+            gap = x_next - _flatten(nxt, self.state_names)
             path = self._path_rows(k, state, u, ur, p)
             rows += [*ca.vertsplit(gap), *path]
             equality += [True] * gap.numel() + [False] * len(path)
             stage_ng.append(len(path))
             costs = [c + sc for c, sc in zip(costs, stage_costs, strict=True)]
             tie_reg += tie
-            state = _unflatten(x_next, s_n)
+            state = _unflatten(x_next, s_n, self.state_names)
             report["u"].append(u)
             report["ur"].append(ur)
             report["x"].append(state)
@@ -263,7 +265,7 @@ class JointProblem:
         x = ca.vertcat(*variables)
         g = ca.vertcat(*rows)
         self.nlp = {"x": x, "p": pvec, "f": objective, "g": g}
-        n_state = s_n * _COLUMN_SIZE
+        n_state = s_n * column_size
         self.structure = ([0] + [n_state] * n, [s_n] * n + [0], stage_ng)
         self.n_x = x.numel()
         self.n_g = g.numel()
@@ -339,12 +341,13 @@ class JointProblem:
     # -- construction -------------------------------------------------------------------
     def _initial_state(self, p: dict[str, ca.SX]) -> dict[str, list[Any]]:
         s_n = self.spec.n_columns
+        reacting = self._reacting
         return {
             "xa": [p["x0_a"][0]] * s_n,
             "va": [p["x0_a"][1]] * s_n,
             "up": [p["u_prev"]] * s_n,
-            "xr": [p["react_x0"][0, s] for s in range(s_n)],
-            "vr": [p["react_x0"][1, s] for s in range(s_n)],
+            "xr": [p["react_x0"][0, s] if reacting else 0.0 for s in range(s_n)],
+            "vr": [p["react_x0"][1, s] if reacting else 0.0 for s in range(s_n)],
         }
 
     def _transition(
@@ -372,6 +375,11 @@ class JointProblem:
             nxt["xa"].append(xa1)
             nxt["va"].append(va1)
             nxt["up"].append(u[s])
+            if not self._reacting:  # no HV reacts: no reacting HV's states
+                ur_all.append(0.0)
+                nxt["xr"].append(0.0)
+                nxt["vr"].append(0.0)
+                continue
             ur = self._reacting_input(k, s, state, p)
             ur_all.append(ur)
             xr1, vr1 = step(state["xr"][s], state["vr"][s], ur, dt)
@@ -493,7 +501,7 @@ class JointProblem:
         upper = np.full((spec.n_steps, self.stage_size), np.inf)
         lower[:, :s_n] = -spec.brake_max_mps2
         upper[:, :s_n] = spec.accel_max_mps2
-        speed = s_n + np.arange(s_n) * _COLUMN_SIZE + 1
+        speed = s_n + np.arange(s_n) * len(self.state_names) + 1
         lower[:, speed] = 0.0
         upper[:, speed] = spec.v_max_mps
         return lower.ravel(), upper.ravel()
@@ -506,7 +514,7 @@ class JointProblem:
         blocks = []
         for k in range(spec.n_steps):
             u, _ur, state, _c, _t = self._transition(k, state, w_all[k, :].T, p, clip=True)
-            blocks += [ca.vertcat(*u), _flatten(state)]
+            blocks += [ca.vertcat(*u), _flatten(state, self.state_names)]
         return ca.Function("joint_rollout", [w_all, pvec], [ca.vertcat(*blocks)])
 
     def _gauss_newton_hessian(
@@ -585,25 +593,30 @@ class JointProblem:
 
 
 #: Per scenario and stage: the AV's position, speed, last input; the reacting HV's
-#: position and speed.
-_COLUMN_SIZE = 5
+#: position and speed (only where the kind has a reacting HV: a crossing problem's
+#: stage has three states per scenario, not five — HPIPM's Riccati step is cubic in a
+#: stage's size).
+_STATE_NAMES = ("xa", "va", "up", "xr", "vr")
 
 
-def _flatten(state: dict[str, list[Any]]) -> ca.SX:
-    """A stage's state variables, per scenario ``[xa, va, up, xr, vr]``."""
+def _flatten(state: dict[str, list[Any]], names: tuple[str, ...]) -> ca.SX:
+    """A stage's state variables, per scenario in the order of ``names``."""
     parts: list[Any] = []
     for s in range(len(state["xa"])):
-        parts += [state["xa"][s], state["va"][s], state["up"][s], state["xr"][s], state["vr"][s]]
+        parts += [state[name][s] for name in names]
     return ca.vertcat(*parts)
 
 
-def _unflatten(x: ca.SX, n_columns: int) -> dict[str, list[Any]]:
+def _unflatten(x: ca.SX, n_columns: int, names: tuple[str, ...]) -> dict[str, list[Any]]:
+    """The state of a stage's variables; the reacting HV's states are ``0`` where
+    ``names`` leaves them out."""
     entries = ca.vertsplit(x)
-    state: dict[str, list[Any]] = {"xa": [], "va": [], "up": [], "xr": [], "vr": []}
+    state: dict[str, list[Any]] = {name: [] for name in _STATE_NAMES}
+    size = len(names)
     for s in range(n_columns):
-        block = entries[s * _COLUMN_SIZE : (s + 1) * _COLUMN_SIZE]
-        for name, value in zip(("xa", "va", "up", "xr", "vr"), block, strict=True):
-            state[name].append(value)
+        block = dict(zip(names, entries[s * size : (s + 1) * size], strict=True))
+        for name in _STATE_NAMES:
+            state[name].append(block.get(name, 0.0))
     return state
 
 
