@@ -556,6 +556,7 @@ class JointProblem:
                     self.structure,
                     self._hessian,
                     quick=method == SQP_QUICK,
+                    line_search_iter=self.settings.joint_sqp_line_search_iter,
                 )
         return self._solvers[method]
 

@@ -81,6 +81,16 @@ class SolverSettings:
             ``speed`` gives the same answers as ``balance`` on every recorded benchmark
             problem and takes 15-35 % less time (``speed_abs`` changes answers).
         hpipm_iter_max: HPIPM's iteration limit per QP.
+        joint_sqp_line_search_iter: the joint tree's SQP (several HVs) takes full steps
+            (``0``) or backtracks up to this many times (CasADi's default is 3). Its
+            crossing problems are QPs but for the terminal rows, and at a start that is
+            already the optimum the merit function cannot decrease: every backtrack
+            fails, the multipliers move by a fraction per iteration and the solve ran
+            to its 12-iteration limit with a step of 1e-7 (an 8-scenario iteration is
+            20-45 ms). Full steps converge there in one iteration, and both recorded
+            multi-HV episodes' exhaustive replays give the same answer on every cycle
+            (200 cycles; ``benchmarks/problems``). The one-HV problems keep CasADi's
+            line search.
         rescue_every_combination: Ipopt also for the contenders SQP could not solve once
             another combination of the cycle has solved, after the SQP pass and only
             while a contender's bound is below the cycle's best cost (on by default: off,
@@ -120,6 +130,7 @@ class SolverSettings:
     sqp_tol_du: float = 1e-7
     hpipm_mode: str = "speed"
     hpipm_iter_max: int = 60
+    joint_sqp_line_search_iter: int = 0
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
     rescue_share: float = 0.3
@@ -131,6 +142,10 @@ class SolverSettings:
             raise ValueError(f"solver method '{self.method}' is not '{SQP}' or '{IPOPT}'")
         if not 0.0 < self.rescue_share <= 1.0:
             raise ValueError(f"rescue_share {self.rescue_share} is not in (0, 1]")
+        if self.joint_sqp_line_search_iter < 0:
+            raise ValueError(
+                f"joint_sqp_line_search_iter {self.joint_sqp_line_search_iter} is negative"
+            )
 
     def for_problems(self) -> SolverSettings:
         """These settings with the planner's search options at their defaults.
@@ -171,6 +186,7 @@ class SolverSettings:
         structure: tuple[list[int], list[int], list[int]],
         hessian: ca.Function,
         quick: bool = False,
+        line_search_iter: int | None = None,
     ) -> dict[str, Any]:
         """``nlpsol`` options of the SQP route.
 
@@ -178,9 +194,13 @@ class SolverSettings:
             structure: ``(nx, nu, ng)`` per stage ``0..N`` (HPIPM's OCP dimensions).
             hessian: the Gauss-Newton Hessian ``(x, p, lam_f, lam_g) -> H``.
             quick: with the short iteration limit.
+            line_search_iter: backtracking steps per iteration (``None``: CasADi's
+                default).
         """
         nx, nu, ng = structure
+        line_search = {} if line_search_iter is None else {"max_iter_ls": line_search_iter}
         return {
+            **line_search,
             "print_time": False,
             "error_on_fail": False,
             "print_header": False,
@@ -298,14 +318,19 @@ def make_sqp(
     structure: tuple[list[int], list[int], list[int]],
     hessian: ca.Function,
     quick: bool = False,
+    line_search_iter: int | None = None,
 ) -> NumericFunction:
     """An SQP (HPIPM) ``nlpsol`` for a stage-structured NLP ``{x, p, f, g}`` (stopped at the
-    wall deadline, like Ipopt: ``sqpmethod`` asks the callback after each QP)."""
+    wall deadline, like Ipopt: ``sqpmethod`` asks the callback after each QP;
+    ``line_search_iter``: :meth:`SolverSettings.sqp_options`)."""
     callback = _DeadlineCallback(
         f"{name}_deadline", nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel()
     )
     _callbacks.append(callback)
-    options = {**settings.sqp_options(structure, hessian, quick), "iteration_callback": callback}
+    options = {
+        **settings.sqp_options(structure, hessian, quick, line_search_iter),
+        "iteration_callback": callback,
+    }
     return NumericFunction(ca.nlpsol(name, "sqpmethod", nlp, options))
 
 

@@ -1,0 +1,76 @@
+"""The joint tree's SQP route (:mod:`sumo_branch.planners.mpc.joint_problem`): a start that
+is already a solution converges at once (full steps, ``joint_sqp_line_search_iter = 0``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from benchmarks.problems import load_cases
+from sumo_branch.planners import make_planner
+from sumo_branch.planners.mpc import joint_problem
+from sumo_branch.planners.mpc.joint_problem import JointProblem
+from sumo_branch.planners.mpc.solver import SQP, NlpResult
+
+
+def _first_cycle_solves(
+    monkeypatch: pytest.MonkeyPatch,
+) -> list[tuple[JointProblem, np.ndarray, NlpResult]]:
+    """Every successful full SQP solve of the recorded crossing episode's first cycle (the
+    exhaustive search: 4 scenarios over 2 HVs), with its problem and parameters."""
+    solves: list[tuple[JointProblem, np.ndarray, NlpResult]] = []
+    original = JointProblem.solve
+
+    def spy(self: JointProblem, p: np.ndarray, x0: np.ndarray, method: str = SQP) -> NlpResult:
+        result = original(self, p, x0, method)
+        if method == SQP and result.success:
+            solves.append((self, np.asarray(p), result))
+        return result
+
+    monkeypatch.setattr(joint_problem.JointProblem, "solve", spy)
+    case = next(c for c in load_cases(joint=True) if c.name.startswith("intersection_two_way"))
+    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": math.inf})
+    make_planner("branch", scenario).plan(case.observations[0])
+    monkeypatch.setattr(joint_problem.JointProblem, "solve", original)
+    return solves
+
+
+def _iterations_from_own_solutions(
+    solves: list[tuple[JointProblem, np.ndarray, NlpResult]], line_search_iter: int
+) -> list[int]:
+    """SQP iterations to re-solve each problem from its own solution (duals at zero),
+    where the re-solve succeeds."""
+    built: dict[object, JointProblem] = {}
+    iterations = []
+    for problem, p, result in solves:
+        if problem.spec not in built:
+            settings = replace(problem.settings, joint_sqp_line_search_iter=line_search_iter)
+            built[problem.spec] = JointProblem(problem.spec, settings)
+        again = built[problem.spec].solve(p, result.x, SQP)
+        if again.success:
+            assert again.f == pytest.approx(result.f, rel=1e-6, abs=1e-9)
+            iterations.append(again.iterations)
+    return iterations
+
+
+@pytest.mark.sumo
+def test_a_start_at_a_solution_converges_in_one_or_two_iterations(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """From its own solution with zero multipliers, a crossing tree's SQP only has the
+    multipliers to find: one full step. With CasADi's backtracking (3 tries) the merit
+    function cannot decrease there, every try fails and the multipliers move by a
+    fraction per iteration (measured: 11 iterations on one of these problems; an
+    8-scenario iteration is 20-45 ms)."""
+    solves = _first_cycle_solves(monkeypatch)
+    assert len(solves) >= 5
+    default = _iterations_from_own_solutions(
+        solves, JointProblem(solves[0][0].spec).settings.joint_sqp_line_search_iter
+    )
+    assert len(default) >= 5
+    assert max(default) <= 2, default
+    backtracking = _iterations_from_own_solutions(solves, 3)
+    assert max(backtracking) > 5, backtracking  # why full steps are the default
