@@ -90,7 +90,8 @@ class SolverSettings:
             20-45 ms). Full steps converge there in one iteration, and both recorded
             multi-HV episodes' exhaustive replays give the same answer on every cycle
             (200 cycles; ``benchmarks/problems``). The one-HV problems keep CasADi's
-            line search.
+            line search (full steps there changed an answer of ``merge_keep_study``'s
+            exhaustive replay; docs/benchmark.md).
         rescue_every_combination: Ipopt also for the contenders SQP could not solve once
             another combination of the cycle has solved, after the SQP pass and only
             while a contender's bound is below the cycle's best cost (on by default: off,
