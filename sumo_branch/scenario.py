@@ -129,6 +129,7 @@ class DriverSettings(_Settings):
     d_ref_m: PositiveFloat = DriverParams.d_ref_m
     accel_max_mps2: PositiveFloat = DriverParams.accel_max_mps2
     brake_limit_mps2: PositiveFloat = DriverParams.brake_limit_mps2
+    safe_distance_m: PositiveFloat = DriverParams.safe_distance_m
 
     def params(self) -> DriverParams:
         """The pure-model parameters."""

@@ -16,7 +16,9 @@ from sumo_branch.models.humans import (
     PolicyKind,
     gap_keeping,
     policy_acceleration,
+    safe_following,
 )
+from sumo_branch.models.vehicle import step
 from sumo_branch.scenario import SCENARIOS_DIR, ScenarioError, load_scenario
 from tests.conftest import ScriptedPlanner
 
@@ -97,24 +99,76 @@ def test_the_hv_ahead_bounds_every_policy_by_hand() -> None:
     params = DriverParams(k_v=0.6, k_d=0.2, d_ref_m=12.0)
     dt = 0.1
     track = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=14.0)
-    # free: 0.6 (14 - 12) = 1.2; 10 m behind a car at 10 m/s: 0.6 (10 - 12) + 0.2 (10 - 12)
-    assert gap_keeping(12.0, 10.0, 10.0, params) == pytest.approx(-1.6)
-    u = policy_acceleration(track, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(10.0, 10.0))
-    assert u == pytest.approx(-1.6)
+    # free: 0.6 (14 - 12) = 1.2; 20 m behind a car at 10 m/s: 0.6 (10 - 12) + 0.2 (20 - 12)
+    assert gap_keeping(12.0, 20.0, 10.0, params) == pytest.approx(0.4)
+    u = policy_acceleration(track, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(20.0, 10.0))
+    assert u == pytest.approx(0.4)
     # far ahead: the policy's own law
     u_far = policy_acceleration(track, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(500.0, 10.0))
     assert u_far == pytest.approx(1.2)
     # follow with the AV ahead too: the smaller of the two laws
     follow = HumanPolicy("keep", PolicyKind.FOLLOW, v_ref_mps=14.0)
     u_both = policy_acceleration(
-        follow, params, 0.0, 12.0, 20.0, 12.0, dt, av_ahead=True, hv_ahead=(10.0, 10.0)
+        follow, params, 0.0, 12.0, 30.0, 12.0, dt, av_ahead=True, hv_ahead=(20.0, 10.0)
     )
-    assert u_both == pytest.approx(-1.6)  # the HV ahead binds (AV's law: +1.2 capped at 1.6)
+    assert u_both == pytest.approx(0.4)  # the HV ahead binds (AV's law: 0.6 * 2 + 0.2 * 18)
+    # a stopped car 30 m ahead: the linear law, -0.6 * 12 + 0.2 * 18 = -3.6, binds
     stop = HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=100.0)
-    u_stop = policy_acceleration(stop, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(8.0, 0.0))
-    assert u_stop == pytest.approx(
-        max(-params.brake_limit_mps2, gap_keeping(12.0, 8.0, 0.0, params))
-    )
+    u_stop = policy_acceleration(stop, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(30.0, 0.0))
+    assert u_stop == pytest.approx(-3.6)
+
+
+def test_the_safe_following_cap_by_hand() -> None:
+    params = DriverParams(brake_limit_mps2=4.0, safe_distance_m=7.0)
+    dt = 0.1
+    # 10 m behind a car at 10 m/s, at 12 m/s: R = 10 - 7 + 100 / 8 - 0.6 = 14.9 m,
+    # w = -0.2 + sqrt(0.04 + 8 * 14.9) = 10.7197 m/s, cap (w - 12) / 0.1 = -12.80 m/s^2
+    assert safe_following(12.0, 10.0, 10.0, params, dt) == pytest.approx(-12.803, abs=1e-3)
+    track = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=14.0)
+    u = policy_acceleration(track, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(10.0, 10.0))
+    assert u == pytest.approx(-4.0)  # the linear law says -1.6; the limit applies
+    # the speed it leaves satisfies the stopping condition with equality
+    w = 12.0 - 12.803 * dt
+    assert dt * (12.0 + w) / 2 + w * w / 8.0 == pytest.approx(10.0 - 7.0 + 100.0 / 8.0, abs=1e-3)
+    # steady following at d_ref: the cap does not bind
+    assert safe_following(12.0, 12.0, 12.0, params, dt) > 0.0
+    # far too close: the root's floor keeps it finite, far below the limit
+    assert safe_following(12.0, 6.0, 0.0, params, dt) < -100.0
+
+
+def test_a_queue_braking_to_a_stop_line_never_touches() -> None:
+    """HVs queueing behind a leader that stops at a line, at random gaps and speeds: with
+    the safe-following cap no bumper gap goes below zero (the linear law alone, the
+    leader braking at ~1.5 m/s^2, leaves the follower |a| / K_d = 7.6 m short of d_ref)."""
+    params = DriverParams()
+    dt, length = 0.1, 5.0
+    rng = np.random.default_rng(3)
+    smallest = []
+    for _ in range(40):
+        n = 4
+        gaps = rng.uniform(9.0, 30.0, n - 1)  # front to front
+        xi = [-40.0 - rng.uniform(0.0, 10.0)]
+        for g in gaps:
+            xi.append(xi[-1] - g)
+        v = list(rng.uniform(8.0, 14.0, n))
+        stop = HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=-2.0)
+        cross = HumanPolicy("cross", PolicyKind.TRACK, v_ref_mps=12.0)
+        least = np.inf
+        for _k in range(int(30.0 / dt)):
+            u = []
+            for i in range(n):
+                ahead = None if i == 0 else (xi[i - 1], v[i - 1])
+                policy = stop if i == 0 else cross
+                u.append(
+                    policy_acceleration(policy, params, xi[i], v[i], 0.0, 0.0, dt, hv_ahead=ahead)
+                )
+            for i in range(n):
+                xi[i], v[i] = step(xi[i], v[i], u[i], dt)
+            least = min(least, min(xi[i - 1] - length - xi[i] for i in range(1, n)))
+        smallest.append(least)
+    assert min(smallest) > 0.0, min(smallest)
+    # and they do come close: the cap, not a loose start, keeps them apart
+    assert min(smallest) < 3.0
 
 
 def test_decision_draws_keep_the_first_and_differ_per_hv() -> None:

@@ -24,7 +24,15 @@ and after ``s_br``, also keeps its distance to the HV directly ahead on its lane
 same vehicle-following law, ``u = min(u_policy, K_v (v_ahead - v) + K_d (d - d_ref))`` —
 blind to the AV before branching as in the paper, never blind to the car in front. With
 the AV also ahead (``follow`` after branching), the HV respects both: the smaller of the
-two laws' accelerations.
+two laws' accelerations. Behind another HV the law alone is not collision-free: a
+leader braking at a constant ``a`` leaves the follower, in steady state, ``|a| / K_d``
+short of ``d_ref`` (7.6 m at the stop policy's typical 1.5 m/s^2, 20 m at the 4 m/s^2
+limit), so HVs queueing to a stop line or braking for a vehicle cutting in ran into
+each other. So behind an HV the acceleration is also capped by :func:`safe_following`
+(the stopping-distance condition of Gipps' and SUMO's Krauss model): after the step the
+HV can still stop ``safe_distance_m`` (front to front) behind the point where the HV
+ahead would stop braking at the follower's own limit. The cap binds only when closing in
+(in steady following at ``d_ref`` it does not); the AV-following law stays the paper's.
 
 Every output is bounded to ``[-brake_limit, accel_max]``: the courtesy braking limit of
 the paper ("assumes a limit to the HV's braking capabilities") applies to the HV in the
@@ -37,7 +45,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from .sym import Scalar, clip, fmax, fmin, if_else, is_symbolic
+from .sym import Scalar, clip, fmax, fmin, if_else, is_symbolic, sqrt
 from .vehicle import no_reverse
 
 
@@ -62,6 +70,9 @@ class DriverParams:
         d_ref_m: desired front-to-front distance to the vehicle ahead ``d_ref`` [m].
         accel_max_mps2: largest acceleration the driver applies [m/s^2].
         brake_limit_mps2: courtesy braking limit, the largest deceleration [m/s^2] (> 0).
+        safe_distance_m: front-to-front distance [m] behind the stopping point of the HV
+            ahead that :func:`safe_following` keeps (its length and a standstill gap:
+            5 m + 2 m).
     """
 
     k_v: float = 0.6
@@ -69,6 +80,7 @@ class DriverParams:
     d_ref_m: float = 12.0
     accel_max_mps2: float = 2.5
     brake_limit_mps2: float = 4.0
+    safe_distance_m: float = 7.0
 
 
 @dataclass(frozen=True)
@@ -175,7 +187,9 @@ def policy_acceleration(
         av_ahead: whether the AV is the vehicle ahead (``follow`` only): a bool in the
             simulator, a bool or a CasADi condition (:func:`av_leads`) in the MPC.
         hv_ahead: position [m] and speed [m/s] of the HV directly ahead on its lane, in
-            its coordinate (``None``: none); every policy keeps its distance to it.
+            its coordinate (``None``: none); every policy keeps its distance to it
+            (:func:`gap_keeping`) and stays able to stop behind it
+            (:func:`safe_following`).
 
     Returns:
         Bounded acceleration [m/s^2].
@@ -190,7 +204,9 @@ def policy_acceleration(
         raw = velocity_tracking(v_h_mps, policy.v_ref_mps, params)
     if hv_ahead is not None:
         xi_ahead, v_ahead = hv_ahead
-        raw = fmin(raw, gap_keeping(v_h_mps, xi_ahead - xi_h_m, v_ahead, params))
+        gap_m = xi_ahead - xi_h_m
+        raw = fmin(raw, gap_keeping(v_h_mps, gap_m, v_ahead, params))
+        raw = fmin(raw, safe_following(v_h_mps, gap_m, v_ahead, params, dt_s))
     return bounded(raw, v_h_mps, params, dt_s)
 
 
@@ -207,3 +223,43 @@ def gap_keeping(v_mps: Scalar, gap_m: Scalar, v_lead_mps: Scalar, params: Driver
         Acceleration [m/s^2] (unbounded).
     """
     return params.k_v * (v_lead_mps - v_mps) + params.k_d * (gap_m - params.d_ref_m)
+
+
+#: Floor under the square root of :func:`safe_following` [m^2/s^2]: keeps its derivative
+#: finite where no safe speed exists (the cap is then far below the braking limit and
+#: the limit applies).
+_SAFE_ROOT_FLOOR = 1e-6
+
+
+def safe_following(
+    v_mps: Scalar, gap_m: Scalar, v_lead_mps: Scalar, params: DriverParams, dt_s: float
+) -> Scalar:
+    """The largest acceleration [m/s^2] held for ``dt_s`` after which the HV can still
+    stop, braking at its limit ``b``, ``safe_distance_m`` behind where the vehicle ahead
+    stops if it brakes at ``b`` from now (Gipps' condition, as in SUMO's Krauss model the
+    follower takes the vehicle ahead to brake no harder than itself).
+
+    With ``w`` the speed after the step, the condition is ``dt (v + w) / 2 + w^2 / (2 b)
+    <= d - safe_distance + v_lead^2 / (2 b)``; the largest ``w`` is ``-b dt / 2 +
+    sqrt((b dt / 2)^2 + 2 b R)``, ``R = d - safe_distance + v_lead^2 / (2 b) - v dt / 2``.
+    Braking at ``b`` keeps the follower's stopping point where it is and the leader's
+    (braking no harder) never moves back, so once the condition holds it holds on every
+    later step: no rear-end collision behind an HV that brakes within the follower's
+    limit. Where no ``w >= 0`` satisfies it (``R < 0``: already too close) the cap is below
+    ``-v / dt`` and the braking limit applies.
+
+    Args:
+        v_mps: the follower's speed [m/s].
+        gap_m: front-to-front distance to the vehicle ahead [m].
+        v_lead_mps: its speed [m/s].
+        params: the follower's limits (``brake_limit_mps2``, ``safe_distance_m``).
+        dt_s: step length the acceleration is held for [s].
+
+    Returns:
+        Acceleration [m/s^2] (unbounded).
+    """
+    b = params.brake_limit_mps2
+    half = 0.5 * b * dt_s
+    room = gap_m - params.safe_distance_m + v_lead_mps * v_lead_mps / (2.0 * b) - 0.5 * v_mps * dt_s
+    w_max = -half + sqrt(fmax(half * half + 2.0 * b * room, _SAFE_ROOT_FLOOR))
+    return (w_max - v_mps) / dt_s

@@ -41,7 +41,7 @@ cycle's deadline like every solve of the package).
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import casadi as ca
@@ -217,7 +217,7 @@ class JointPrediction:
 
 
 #: Driver parameters of the reacting slot, in the ``react_driver`` block's order.
-DRIVER_FIELDS = ("k_v", "k_d", "d_ref_m", "accel_max_mps2", "brake_limit_mps2")
+DRIVER_FIELDS = tuple(f.name for f in fields(DriverParams))
 
 
 class JointProblem:
