@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -74,3 +75,35 @@ def test_a_start_at_a_solution_converges_in_one_or_two_iterations(
     assert max(default) <= 2, default
     backtracking = _iterations_from_own_solutions(solves, 3)
     assert max(backtracking) > 5, backtracking  # why full steps are the default
+
+
+@pytest.mark.sumo
+def test_the_stream_trees_jacobians_are_finite_in_every_column(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every SQP start of the recorded merge_stream episode's first cycle has a finite
+    constraint Jacobian, padding columns included (their reacting-HV parameters are
+    zeros: a model term dividing by the driver's braking limit made it NaN there, and the
+    joint SQPs that met it failed, CasADi: "NaN detected for output jac_g_x")."""
+    starts: list[tuple[JointProblem, np.ndarray, np.ndarray]] = []
+    original = JointProblem.solve
+
+    def spy(self: JointProblem, p: np.ndarray, x0: np.ndarray, method: str = SQP) -> NlpResult:
+        starts.append((self, np.asarray(p, dtype=float), np.asarray(x0, dtype=float)))
+        return original(self, p, x0, method)
+
+    monkeypatch.setattr(joint_problem.JointProblem, "solve", spy)
+    case = next(c for c in load_cases(joint=True) if c.name.startswith("merge_stream"))
+    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": 100.0})
+    make_planner("branch", scenario).plan(case.observations[0])
+    monkeypatch.setattr(joint_problem.JointProblem, "solve", original)
+    assert starts
+    jacobians: dict[object, ca.Function] = {}
+    for problem, p, x0 in starts:
+        if problem.spec not in jacobians:
+            nlp = problem.nlp
+            jacobians[problem.spec] = ca.Function(
+                "jac_g", [nlp["x"], nlp["p"]], [ca.jacobian(nlp["g"], nlp["x"])]
+            )
+        jac = np.asarray(jacobians[problem.spec](x0.ravel(), p.ravel()).full())
+        assert np.all(np.isfinite(jac)), np.argwhere(~np.isfinite(jac))[:3]

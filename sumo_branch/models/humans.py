@@ -260,6 +260,11 @@ def safe_following(
     """
     b = params.brake_limit_mps2
     half = 0.5 * b * dt_s
-    room = gap_m - params.safe_distance_m + v_lead_mps * v_lead_mps / (2.0 * b) - 0.5 * v_mps * dt_s
-    w_max = -half + sqrt(fmax(half * half + 2.0 * b * room, _SAFE_ROOT_FLOOR))
+    # (b dt / 2)^2 + 2 b R without dividing by b (a padded, unused NLP slot has b = 0)
+    radicand = (
+        half * half
+        + 2.0 * b * (gap_m - params.safe_distance_m - 0.5 * v_mps * dt_s)
+        + v_lead_mps * v_lead_mps
+    )
+    w_max = -half + sqrt(fmax(radicand, _SAFE_ROOT_FLOOR))
     return (w_max - v_mps) / dt_s
