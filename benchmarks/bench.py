@@ -1065,8 +1065,8 @@ def format_markdown(document: dict[str, Any]) -> str:
         )
     memory = document["peak_memory_mb"]
     lines.append(
-        f"- peak memory (`ru_maxrss`): closed-loop worker {memory['worker']:.0f} MB, "
-        f"benchmark process {memory['benchmark']:.0f} MB"
+        f"- peak memory (`ru_maxrss`): closed-loop worker {fmt(memory['worker'], '.0f')} MB, "
+        f"benchmark process {fmt(memory['benchmark'], '.0f')} MB"
     )
     lines.extend(_deadline_lines(document, "- ", targets=True))
     joint = _joint_lines(document)

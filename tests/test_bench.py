@@ -365,3 +365,15 @@ def test_a_multi_hv_case_end_to_end_against_its_exhaustive_replay() -> None:
     assert row["checked_cycles"] == cycles and row["n_humans"] == 2
     assert row["overruns"] == 0
     assert bench._joint_lines({"joint": [row]})[-1].startswith(f"| {case.name} | branch | 2 |")
+
+
+def test_a_saved_multi_hv_only_document_prints_as_markdown(capsys) -> None:
+    """A run of only the multi-HV cases has no closed loop (its peak memory of a
+    closed-loop worker is none): ``--from ... --markdown`` prints it, with its rows."""
+    root = Path(__file__).resolve().parents[1]
+    path = root / "docs" / "benchmark" / "joint-3376367.json"
+    assert bench.load_document(path)["peak_memory_mb"]["worker"] is None
+    assert bench.run_from_args(_bench_args("--from", str(path), "--markdown")) == 0
+    out = capsys.readouterr().out
+    assert "closed-loop worker - MB" in out
+    assert "| merge_stream_keep-keep-fast | branch | 3 | 10.7 |" in out
