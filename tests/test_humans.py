@@ -111,7 +111,7 @@ def test_the_hv_ahead_bounds_every_policy_by_hand() -> None:
     u_both = policy_acceleration(
         follow, params, 0.0, 12.0, 30.0, 12.0, dt, av_ahead=True, hv_ahead=(20.0, 10.0)
     )
-    assert u_both == pytest.approx(0.4)  # the HV ahead binds (AV's law: 0.6 * 2 + 0.2 * 18)
+    assert u_both == pytest.approx(0.4)  # the HV ahead binds (AV: min(1.2, 0.2 * 18) = 1.2)
     # a stopped car 30 m ahead: the linear law, -0.6 * 12 + 0.2 * 18 = -3.6, binds
     stop = HumanPolicy("stop", PolicyKind.STOP, xi_stop_m=100.0)
     u_stop = policy_acceleration(stop, params, 0.0, 12.0, 0.0, 0.0, dt, hv_ahead=(30.0, 0.0))
