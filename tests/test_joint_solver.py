@@ -17,26 +17,40 @@ from sumo_branch.planners.mpc.joint_problem import JointProblem
 from sumo_branch.planners.mpc.solver import SQP, NlpResult
 
 
+def _first_cycle_calls(
+    monkeypatch: pytest.MonkeyPatch, case_prefix: str, deadline_ms: float
+) -> list[tuple[JointProblem, np.ndarray, np.ndarray, str, NlpResult]]:
+    """Every joint NLP solve of a recorded multi-HV episode's first cycle: its problem,
+    parameters, start, method and result."""
+    calls: list[tuple[JointProblem, np.ndarray, np.ndarray, str, NlpResult]] = []
+    original = JointProblem.solve
+
+    def spy(self: JointProblem, p: np.ndarray, x0: np.ndarray, method: str = SQP) -> NlpResult:
+        result = original(self, p, x0, method)
+        calls.append(
+            (self, np.asarray(p, dtype=float), np.asarray(x0, dtype=float), method, result)
+        )
+        return result
+
+    monkeypatch.setattr(joint_problem.JointProblem, "solve", spy)
+    case = next(c for c in load_cases(joint=True) if c.name.startswith(case_prefix))
+    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": deadline_ms})
+    make_planner("branch", scenario).plan(case.observations[0])
+    monkeypatch.setattr(joint_problem.JointProblem, "solve", original)
+    return calls
+
+
 def _first_cycle_solves(
     monkeypatch: pytest.MonkeyPatch,
 ) -> list[tuple[JointProblem, np.ndarray, NlpResult]]:
     """Every successful full SQP solve of the recorded crossing episode's first cycle (the
     exhaustive search: 4 scenarios over 2 HVs), with its problem and parameters."""
-    solves: list[tuple[JointProblem, np.ndarray, NlpResult]] = []
-    original = JointProblem.solve
-
-    def spy(self: JointProblem, p: np.ndarray, x0: np.ndarray, method: str = SQP) -> NlpResult:
-        result = original(self, p, x0, method)
-        if method == SQP and result.success:
-            solves.append((self, np.asarray(p), result))
-        return result
-
-    monkeypatch.setattr(joint_problem.JointProblem, "solve", spy)
-    case = next(c for c in load_cases(joint=True) if c.name.startswith("intersection_two_way"))
-    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": math.inf})
-    make_planner("branch", scenario).plan(case.observations[0])
-    monkeypatch.setattr(joint_problem.JointProblem, "solve", original)
-    return solves
+    calls = _first_cycle_calls(monkeypatch, "intersection_two_way", math.inf)
+    return [
+        (problem, p, result)
+        for problem, p, _, method, result in calls
+        if method == SQP and result.success
+    ]
 
 
 def _iterations_from_own_solutions(
@@ -85,18 +99,10 @@ def test_the_stream_trees_jacobians_are_finite_in_every_column(
     constraint Jacobian, padding columns included (their reacting-HV parameters are
     zeros: a model term dividing by the driver's braking limit made it NaN there, and the
     joint SQPs that met it failed, CasADi: "NaN detected for output jac_g_x")."""
-    starts: list[tuple[JointProblem, np.ndarray, np.ndarray]] = []
-    original = JointProblem.solve
-
-    def spy(self: JointProblem, p: np.ndarray, x0: np.ndarray, method: str = SQP) -> NlpResult:
-        starts.append((self, np.asarray(p, dtype=float), np.asarray(x0, dtype=float)))
-        return original(self, p, x0, method)
-
-    monkeypatch.setattr(joint_problem.JointProblem, "solve", spy)
-    case = next(c for c in load_cases(joint=True) if c.name.startswith("merge_stream"))
-    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": 100.0})
-    make_planner("branch", scenario).plan(case.observations[0])
-    monkeypatch.setattr(joint_problem.JointProblem, "solve", original)
+    starts = [
+        (problem, p, x0)
+        for problem, p, x0, _, _ in _first_cycle_calls(monkeypatch, "merge_stream", 100.0)
+    ]
     assert starts
     jacobians: dict[object, ca.Function] = {}
     for problem, p, x0 in starts:
