@@ -158,7 +158,8 @@ def test_with_a_plan_in_hand_the_rescues_wait_for_their_share(cases: dict[str, C
 @pytest.mark.parametrize("method", [IPOPT, SQP])
 def test_a_solve_stops_at_the_wall_deadline(cases: dict[str, Case], method: str) -> None:
     """Ipopt and SQP stop at the wall deadline after their current iteration (an Ipopt
-    iteration, one QP), and run as usual under a deadline that has not passed."""
+    iteration, one QP), and run as usual under a deadline that has not passed; each
+    result measures its longest step between deadline checks."""
     case = cases["merge_keep"]
     planner = _planner(case)
     observation = case.observations[0]
@@ -177,6 +178,11 @@ def test_a_solve_stops_at_the_wall_deadline(cases: dict[str, Case], method: str)
     assert free.status != STOPPED_STATUS
     if method == SQP:
         assert free.success
+    # the longest stretch without a deadline check: one of the solve's iterations + 2
+    # pieces (start to first check, between checks, last check to the return)
+    for result in (stopped, free):
+        assert result.solve_ms / (result.iterations + 2) <= result.longest_step_ms
+        assert result.longest_step_ms <= result.solve_ms
 
 
 def test_the_rescue_share_counts_from_the_first_rescue(cases: dict[str, Case]) -> None:

@@ -169,6 +169,9 @@ class JointTreeMpcPlanner:
         # a QP's time per tree size to plan for [ms]: the slowest seen, decaying by
         # QP_DECAY per solve, first the warm-up's times QP_WARMUP_FACTOR
         self._qp_worst_ms: dict[int, float] = {}
+        # an Ipopt solve's longest step per tree size (its set-up, before the first
+        # deadline check, is the longest) [ms], decaying like the QP's
+        self._ipopt_step_ms: dict[int, float] = {}
         self._incumbent_options: tuple[Option, ...] | None = None
         self._incumbent_cost = math.inf
         # this cycle's rollouts by (modes, pi_before mask, predecessors): the same
@@ -307,14 +310,22 @@ class JointTreeMpcPlanner:
             if solved.result.success and (best is None or solved.cost < best.cost - 1e-9):
                 best = solved
                 if not self.reacting and len(cycle.allowed) > 1:
-                    if free_cost is None:
+                    # the bound costs a solve too: only while one more step fits
+                    one_step = self._qp_worst_ms.get(tree.n_columns, 0.0)
+                    if free_cost is None and budget.fits(one_step):
                         free_cost = self._free_road_cost(cycle, best)
-                    if best.cost <= free_cost + 1e-6 * max(1.0, abs(free_cost)):
+                    if free_cost is not None and (
+                        best.cost <= free_cost + 1e-6 * max(1.0, abs(free_cost))
+                    ):
                         return best, tried, False  # the HVs cost nothing: optimal
         solves = [c for c in tried if c["method"] != PRUNED_METHOD]
-        if best is None and solves and budget.fits():
-            # no SQP try solved: Ipopt (robust from any guess, slower) on the first
+        ipopt_step_ms = self._ipopt_step_ms.get(tree.n_columns, 0.0)
+        if best is None and solves and budget.fits(ipopt_step_ms):
+            # no SQP try solved: Ipopt (robust from any guess, slower) on the first, if
+            # its longest step (its set-up: no deadline check before it) fits the budget
             first = tuple(tuple(o) for o in solves[0]["options"])
+            if budget.finite:
+                set_wall_deadline(budget.wall_time_s() - ipopt_step_ms * 1e-3)
             solved = self._solve(cycle, first, None, t_s, IPOPT)
             tried.append(self._record(tree, solved))
             if solved.result.success:
@@ -719,9 +730,13 @@ class JointTreeMpcPlanner:
         x0 = self._guess(cycle, p, best, t_s)
         result = problem.solve(p, x0, method)
         size = cycle.tree.n_columns
-        if method != IPOPT and result.iterations > 0:
-            qp_ms = result.solve_ms / result.iterations
-            self._qp_worst_ms[size] = max(qp_ms, QP_DECAY * self._qp_worst_ms.get(size, 0.0))
+        step_ms = result.longest_step_ms
+        if not math.isfinite(step_ms):  # not measured: a step's average
+            step_ms = result.solve_ms / max(1, result.iterations)
+        if method == IPOPT:
+            self._ipopt_step_ms[size] = max(step_ms, QP_DECAY * self._ipopt_step_ms.get(size, 0.0))
+        elif result.iterations > 0:
+            self._qp_worst_ms[size] = max(step_ms, QP_DECAY * self._qp_worst_ms.get(size, 0.0))
         if method == SQP and cycle.tree.n_columns > 1:
             self._solve_ms[cycle.tree.n_columns] = result.solve_ms
             if result.iterations > 0:

@@ -242,6 +242,11 @@ class NlpResult:
         solve_ms: wall time [ms].
         method: the route that produced it (``sqp`` / ``ipopt``).
         violation: largest constraint violation [m, m/s] (``nan`` if not checked).
+        longest_step_ms: the solve's longest stretch without a deadline check [ms]: from
+            its start to the first iteration callback (Ipopt's set-up), between two
+            callbacks (one SQP step: QP and line search; one Ipopt iteration), or from
+            the last one to the return (``nan``: not measured). A solve started with
+            less time left than this may end that much past its deadline.
     """
 
     status: str
@@ -254,6 +259,7 @@ class NlpResult:
     solve_ms: float
     method: str = IPOPT
     violation: float = float("nan")
+    longest_step_ms: float = float("nan")
 
     def checked(self, violation: float, tolerance: float) -> NlpResult:
         """This result with its constraint violation, rejected above ``tolerance``."""
@@ -266,6 +272,9 @@ class NlpResult:
 _wall_deadline = [math.inf]
 #: The deadline callbacks of the Ipopt solvers (CasADi does not keep them alive).
 _callbacks: list[ca.Callback] = []
+#: The solve in flight's step clock: ``time.perf_counter()`` at its start or its last
+#: iteration callback [s], and its longest step so far [s] (:attr:`NlpResult.longest_step_ms`).
+_step_clock = [0.0, 0.0]
 
 
 def set_wall_deadline(t_s: float) -> None:
@@ -299,7 +308,10 @@ class _DeadlineCallback(ca.Callback):
         return ca.Sparsity(0, 0) if size is None else ca.Sparsity.dense(size, 1)
 
     def eval(self, arg: Any) -> list[int]:
-        return [int(time.perf_counter() > _wall_deadline[0])]
+        now = time.perf_counter()
+        _step_clock[1] = max(_step_clock[1], now - _step_clock[0])
+        _step_clock[0] = now
+        return [int(now > _wall_deadline[0])]
 
 
 def make_ipopt(name: str, nlp: dict[str, ca.SX], settings: SolverSettings) -> NumericFunction:
@@ -361,6 +373,7 @@ def solve(
     zero_x = np.zeros(lbx.size) if lam_x0 is None else lam_x0
     zero_g = np.zeros(lbg.size) if lam_g0 is None else lam_g0
     start = time.perf_counter()
+    _step_clock[:] = [start, 0.0]
     try:
         out = solver(x0, p, lbx, ubx, lbg, ubg, zero_x, zero_g)
     except RuntimeError as err:  # CasADi raises on evaluation errors (NaN in a function)
@@ -368,7 +381,9 @@ def solve(
         nan = np.full(lbx.size, np.nan)
         status = f"Error: {err}".splitlines()[0]
         return NlpResult(status, False, nan, np.inf, nan, nan, 0, elapsed, method)
-    elapsed = (time.perf_counter() - start) * 1e3
+    end = time.perf_counter()
+    elapsed = (end - start) * 1e3
+    longest_ms = max(_step_clock[1], end - _step_clock[0]) * 1e3
     stats = solver.stats()
     status = str(stats.get("return_status", "unknown"))
     x = out[0]
@@ -386,4 +401,5 @@ def solve(
         iterations=int(stats.get("iter_count", 0)),
         solve_ms=elapsed,
         method=method,
+        longest_step_ms=longest_ms,
     )
