@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from benchmarks.problems import load_cases
+from sumo_branch.kinds.safety import AHEAD, BEHIND
 from sumo_branch.planners import make_planner
 from sumo_branch.planners.mpc import joint_problem
-from sumo_branch.planners.mpc.joint_problem import JointProblem
+from sumo_branch.planners.mpc.joint_problem import RELAX_M, SAFETY_MARGIN_M, JointProblem
 from sumo_branch.planners.mpc.solver import SQP, NlpResult
 
 
@@ -113,3 +114,57 @@ def test_the_stream_trees_jacobians_are_finite_in_every_column(
             )
         jac = np.asarray(jacobians[problem.spec](x0.ravel(), p.ravel()).full())
         assert np.all(np.isfinite(jac)), np.argwhere(~np.isfinite(jac))[:3]
+
+
+@pytest.mark.sumo
+def test_a_crossing_row_is_the_row_of_the_order_its_option_picks(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The crossing NLP has one row per HV, scenario and SUMO step (not one per order with
+    the other relaxed): at every start of the recorded crossing episode's first cycle,
+    each row equals, by the kind's rule on floats, the row of the order ``fixed_ahead``
+    picks for that HV, minus the margin; ``1e4`` lower where the slot is off."""
+    calls = _first_cycle_calls(monkeypatch, "intersection_two_way", math.inf)
+    assert len(calls) >= 5
+    checked = {"ahead": 0, "behind": 0, "off": 0}
+    for problem, p, x0, _, _ in calls:
+        spec = problem.spec
+        n, s_n, h_n, m_n = spec.n_steps, spec.n_columns, spec.n_humans, spec.substeps
+        g = np.asarray(problem._constraints(x0.ravel(), p.ravel())[0]).ravel()
+        blocks = {
+            name: block.ravel() if block.shape[1] == 1 else block
+            for name, block in problem.params.unpack(p.ravel()).items()
+        }
+        prediction = problem.predict(x0.ravel(), p.ravel())
+        n_state = problem.structure[0][1]
+        stage_ng = problem.structure[2]
+        assert stage_ng[0] == s_n * m_n * h_n  # one row per HV, not two
+        row = 0
+        for k in range(n):
+            row += n_state  # the dynamics rows come first
+            for s in range(s_n):
+                xa, va, u = prediction.xi_a[k, s], prediction.v_a[k, s], prediction.u[k, s]
+                for m in range(1, m_n + 1):
+                    tau = spec.dt_s * m / m_n
+                    xi_a = xa + va * tau + 0.5 * u * tau * tau
+                    for i, human in enumerate(spec.humans):
+                        col = s * h_n + i
+                        ahead = blocks["fixed_ahead"][col] > 0.5
+                        on = blocks["fixed_on"][col] > 0.5
+                        order = AHEAD if ahead else BEHIND
+                        tube = (
+                            blocks["tube_early"][k * m_n + m, i]
+                            if ahead
+                            else -blocks["tube_late"][k * m_n + m, i]
+                        )
+                        rule = problem.kind.rule(human.geometry, order, None)
+                        xi_h = blocks["fixed_xi"][k * m_n + m, col] + tube
+                        expected = (
+                            float(rule.row(xi_a + human.ego_offset_m, xi_h, SAFETY_MARGIN_M))
+                            + SAFETY_MARGIN_M
+                            - (0.0 if on else RELAX_M)
+                        )
+                        assert g[row] == pytest.approx(expected, abs=1e-6), (k, s, m, i)
+                        checked["off" if not on else order] += 1
+                        row += 1
+    assert min(checked.values()) > 0, checked
