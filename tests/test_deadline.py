@@ -254,3 +254,39 @@ def test_an_ipopt_solve_the_deadline_stopped_goes_on_next_cycle(cases: dict[str,
     assert shift >= 1
     assert np.array_equal(first_guess[:-shift], stopped[shift:])
     assert np.array_equal(first_guess[-1], stopped[-1])
+
+
+@pytest.mark.sumo
+def test_the_joint_planner_plans_for_its_slowest_step_decayed_per_cycle() -> None:
+    """The joint planner's planned step per tree size (what the search stops early by)
+    falls by ``STEP_DECAY`` per cycle, however many solves the cycle runs, and is never
+    below the longest step a solve of the cycle measured. Decayed per solve, a cycle of
+    easy solves let it fall below the next hard solve's step, which then ended past the
+    deadline."""
+    from sumo_branch.planners.mpc import joint_planner
+
+    case = next(c for c in load_cases(joint=True) if c.name.startswith("intersection_two_way"))
+    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": 100.0})
+    planner = innermost(make_planner("branch", scenario))
+    assert isinstance(planner, joint_planner.JointTreeMpcPlanner)
+    measured: dict[int, float] = {}
+    original = planner._solve
+
+    def spy(cycle, options, best, t_s, method=SQP):  # type: ignore[no-untyped-def]
+        solved = original(cycle, options, best, t_s, method)
+        if method != IPOPT and solved.result.iterations > 0:
+            size = cycle.tree.n_columns
+            measured[size] = max(measured.get(size, 0.0), solved.result.longest_step_ms)
+        return solved
+
+    planner._solve = spy  # type: ignore[method-assign]
+    solves_per_cycle = []
+    for observation in case.observations[:5]:
+        before = dict(planner._qp_worst_ms)
+        measured.clear()
+        plan = planner.plan(observation)
+        solves_per_cycle.append(len(plan.info["combinations"]))
+        for size, planned in planner._qp_worst_ms.items():
+            expected = max(joint_planner.STEP_DECAY * before[size], measured.get(size, 0.0))
+            assert planned == pytest.approx(expected, rel=1e-12), (size, planned, expected)
+    assert max(solves_per_cycle) >= 3  # cycles of several solves, each one decay

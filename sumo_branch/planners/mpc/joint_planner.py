@@ -166,12 +166,16 @@ class JointTreeMpcPlanner:
         self._rollout_ms = 0.0
         # the last measured time of one SQP iteration (one QP) per tree size [ms]
         self._qp_ms: dict[int, float] = {}
-        # a QP's time per tree size to plan for [ms]: the slowest seen, decaying by
-        # QP_DECAY per solve, first the warm-up's times QP_WARMUP_FACTOR
+        # an SQP step's time per tree size to plan for [ms]: the slowest seen, decaying
+        # by STEP_DECAY per cycle, first the warm-up's QP times QP_WARMUP_FACTOR
         self._qp_worst_ms: dict[int, float] = {}
         # an Ipopt solve's longest step per tree size (its set-up, before the first
-        # deadline check, is the longest) [ms], decaying like the QP's
+        # deadline check, is the longest) [ms], decaying like the SQP step's
         self._ipopt_step_ms: dict[int, float] = {}
+        # the slowest making of a plan after its search (decaying like a step's) [ms],
+        # and when this cycle's search ended (``time.perf_counter()`` [s])
+        self._finish_ms = 0.0
+        self._searched_at: float | None = None
         self._incumbent_options: tuple[Option, ...] | None = None
         self._incumbent_cost = math.inf
         # this cycle's rollouts by (modes, pi_before mask, predecessors): the same
@@ -189,7 +193,8 @@ class JointTreeMpcPlanner:
 
     def _warm_up(self, problem: JointProblem) -> float:
         """One QP's time of a tree size [ms]: the best of three solves of a free road
-        (every HV's rows off) from a standing start."""
+        (every HV's rows off) from a standing start; also records an Ipopt solve's longest
+        step there."""
         size, n = problem.spec.n_columns, self.n_steps
         tie = np.zeros((n, size, size))
         tie[:, np.arange(size), np.arange(size)] = 1.0
@@ -204,9 +209,12 @@ class JointTreeMpcPlanner:
             }
         )
         times = []
+        start = problem.rollout(np.zeros((n, size)), p)
         for _ in range(3):
-            result = problem.solve(p, problem.rollout(np.zeros((n, size)), p), SQP)
+            result = problem.solve(p, start, SQP)
             times.append(result.solve_ms / max(1, result.iterations))
+        # an Ipopt rescue's longest step (its set-up) before the first rescue needs it
+        self._ipopt_step_ms[size] = problem.solve(p, start, IPOPT).longest_step_ms
         return min(times)
 
     def problem(self, n_columns: int) -> JointProblem:
@@ -221,6 +229,10 @@ class JointTreeMpcPlanner:
         budget = Budget(start, self.deadline_ms)
         if budget.finite:
             set_wall_deadline(start + self.deadline_ms * 1e-3)
+            for steps in (self._qp_worst_ms, self._ipopt_step_ms):
+                for size in steps:
+                    steps[size] *= STEP_DECAY
+            self._finish_ms *= STEP_DECAY
         try:
             self._tubes.observe(observation)
             plan = self._plan(observation, start, budget)
@@ -232,6 +244,9 @@ class JointTreeMpcPlanner:
         if budget.finite:
             plan.info["deadline_ms"] = self.deadline_ms
             plan.info["budget_used_ms"] = budget.elapsed_ms()
+            if self._searched_at is not None:  # the plan's making after the search
+                finish_ms = (time.perf_counter() - self._searched_at) * 1e3
+                self._finish_ms = max(finish_ms, self._finish_ms)
         self._last_plan = plan
         if not plan.fallback:
             self._last_solved = plan
@@ -240,6 +255,7 @@ class JointTreeMpcPlanner:
     # -- one cycle ----------------------------------------------------------------------
     def _plan(self, observation: Observation, start: float, budget: Budget) -> Plan:
         self._rolled = {}  # this cycle's stream rollouts (_fixed_trajectories)
+        self._searched_at = None
         modes = self._all_modes(observation)
         whole = JointTree.build(
             modes, self.n_steps, self.max_scenarios, tie_all=self.config.tie_all
@@ -260,6 +276,7 @@ class JointTreeMpcPlanner:
         else:
             full = self._cycle(observation, modes, self.max_scenarios)
             searches.append((full, *self._search(full, budget, observation.t_s)))
+        self._searched_at = time.perf_counter()
         tried = [c for _, _, combos, _ in searches for c in combos]
         cut = any(was_cut for _, _, _, was_cut in searches)
         chosen = next(((c, b) for c, b, _, _ in reversed(searches) if b is not None), None)
@@ -290,11 +307,12 @@ class JointTreeMpcPlanner:
         tried: list[dict[str, Any]] = []
         best: _Solved | None = None
         self._incumbent_options, self._incumbent_cost = None, math.inf
+        # a solve stops after the QP in flight once the clock passes its deadline: end it
+        # one QP (its slowest) early, and early enough to make the plan after; a solve
+        # started with less than that left would stop before its first QP
+        reserve_ms = self._qp_worst_ms.get(tree.n_columns, 0.0) + self._finish_ms
         if budget.finite:
-            # a solve stops after the QP in flight once the clock passes its deadline:
-            # end it one QP early, so the cycle ends within the budget (plus the rest)
-            qp_s = self._qp_worst_ms.get(tree.n_columns, 0.0) * 1e-3
-            set_wall_deadline(budget.wall_time_s() - qp_s)
+            set_wall_deadline(budget.wall_time_s() - reserve_ms * 1e-3)
         free_cost: float | None = None  # the free road's optimum: no combination is lower
         for options in self._candidates(cycle):
             reason = cycle.infeasible(options)
@@ -303,7 +321,7 @@ class JointTreeMpcPlanner:
                 continue
             if best is not None and not budget.fits(self._expected_ms(tree.n_columns)):
                 return best, tried, True
-            if not budget.fits():
+            if not budget.fits(reserve_ms):
                 return best, tried, True
             solved = self._solve(cycle, options, best, t_s, SQP_QUICK if quick else SQP)
             tried.append(self._record(tree, solved))
@@ -325,7 +343,7 @@ class JointTreeMpcPlanner:
             # its longest step (its set-up: no deadline check before it) fits the budget
             first = tuple(tuple(o) for o in solves[0]["options"])
             if budget.finite:
-                set_wall_deadline(budget.wall_time_s() - ipopt_step_ms * 1e-3)
+                set_wall_deadline(budget.wall_time_s() - (ipopt_step_ms + self._finish_ms) * 1e-3)
             solved = self._solve(cycle, first, None, t_s, IPOPT)
             tried.append(self._record(tree, solved))
             if solved.result.success:
@@ -734,9 +752,9 @@ class JointTreeMpcPlanner:
         if not math.isfinite(step_ms):  # not measured: a step's average
             step_ms = result.solve_ms / max(1, result.iterations)
         if method == IPOPT:
-            self._ipopt_step_ms[size] = max(step_ms, QP_DECAY * self._ipopt_step_ms.get(size, 0.0))
+            self._ipopt_step_ms[size] = max(step_ms, self._ipopt_step_ms.get(size, 0.0))
         elif result.iterations > 0:
-            self._qp_worst_ms[size] = max(step_ms, QP_DECAY * self._qp_worst_ms.get(size, 0.0))
+            self._qp_worst_ms[size] = max(step_ms, self._qp_worst_ms.get(size, 0.0))
         if method == SQP and cycle.tree.n_columns > 1:
             self._solve_ms[cycle.tree.n_columns] = result.solve_ms
             if result.iterations > 0:
@@ -1055,9 +1073,13 @@ def _roll_stream(
 #: free-road warm-up's (``traffic_flows``, 8 scenarios x 4 HVs: 135 ms against 37 ms):
 #: a tree size is planned for at this many warm-up QPs until one is measured.
 QP_WARMUP_FACTOR = 4.0
-#: Per solve of a tree size the slowest QP time planned for decays by this factor, so
-#: that one slow outlier (the host's) does not rule a size out for the whole episode.
-QP_DECAY = 0.95
+#: Per cycle the slowest step planned for (per tree size: an SQP step, an Ipopt step;
+#: the plan's making after the search) decays by this factor, so that one slow outlier
+#: (the host's) does not rule a size out for the whole episode (half-life 34 cycles,
+#: 3.4 s at 0.1 s). Per cycle, not per solve: decaying per solve, a run of easy solves
+#: (1-2 ms steps) let the planned step fall below a hard solve's next one (6-7 ms at 4
+#: scenarios x 4 HVs) within a few cycles, and that solve ended past the deadline.
+STEP_DECAY = 0.98
 
 
 def _reach_m(v_mps: float, accel_mps2: float, horizon_s: float) -> float:
