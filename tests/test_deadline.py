@@ -290,3 +290,39 @@ def test_the_joint_planner_plans_for_its_slowest_step_decayed_per_cycle() -> Non
             expected = max(joint_planner.STEP_DECAY * before[size], measured.get(size, 0.0))
             assert planned == pytest.approx(expected, rel=1e-12), (size, planned, expected)
     assert max(solves_per_cycle) >= 3  # cycles of several solves, each one decay
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("deadline_ms", [100.0, math.inf])
+def test_the_garbage_collector_waits_for_the_cycles_end(
+    monkeypatch: pytest.MonkeyPatch, cases: dict[str, Case], deadline_ms: float
+) -> None:
+    """With a deadline no cyclic garbage collection runs inside a cycle (a full one took
+    36-50 ms in a study's worker): the collector is off during every solve of both tree
+    planners and on again after ``plan()``; without a deadline it is left alone."""
+    import gc
+
+    from sumo_branch.planners.mpc import joint_problem, problem
+
+    seen: list[bool] = []
+    for module, cls in (
+        (problem, problem.TreeProblem),
+        (joint_problem, joint_problem.JointProblem),
+    ):
+        original = cls.solve
+
+        def spy(self, *args, _original=original, **kwargs):  # type: ignore[no-untyped-def]
+            seen.append(gc.isenabled())
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(module.__dict__[cls.__name__], "solve", spy)
+    joint = next(c for c in load_cases(joint=True) if c.name.startswith("intersection_two_way"))
+    for case in (cases["merge_keep"], joint):
+        scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": deadline_ms})
+        planner = make_planner("branch", scenario)
+        seen.clear()
+        assert gc.isenabled()
+        planner.plan(case.observations[1])
+        assert seen, case.name  # the cycle solved something
+        assert set(seen) == {not math.isfinite(deadline_ms)}, case.name
+        assert gc.isenabled()

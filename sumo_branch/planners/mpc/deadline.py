@@ -5,11 +5,13 @@ its iterations (:func:`.solver.set_wall_deadline`: an Ipopt iteration, or one SQ
 one HPIPM QP of ~2 ms). Before a solve the planner also asks whether the last measured
 time of the same kind of solve still fits (:meth:`Budget.fits`). With an infinite
 budget no clock is read and nothing changes: the exhaustive search of the planner
-without a deadline, bit for bit.
+without a deadline, bit for bit. With a budget Python's cyclic garbage collector waits
+for the cycle's end (:class:`collector_paused`).
 """
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -21,6 +23,32 @@ CUT = "cut"
 #: What stopped a running solve, in its ``status`` (:func:`stopped_status`).
 DEADLINE_STOP = "deadline stopped"
 SHARE_STOP = "rescue share stopped"
+
+
+class collector_paused:  # a context manager, named like contextlib.suppress
+    """Python's cyclic garbage collector off for the block (a planning cycle with a
+    deadline), back on at its very end if it was on: a full collection in a study's
+    worker took 36-50 ms, inside a cycle that is a cycle that much past its deadline
+    (measured in ``safety_traffic_flows``: a 141 ms cycle, 104 ms when the episode was
+    replayed alone). The collector is switched back on as the block's last action, so a
+    collection it then owes runs at the caller's next allocation, between cycles, in the
+    rest of the planning period. Reference counting frees everything else as usual;
+    nothing is computed differently.
+
+    Args:
+        active: pause it at all (``False``: the block runs as it is).
+    """
+
+    def __init__(self, active: bool = True) -> None:
+        self._paused = active and gc.isenabled()
+
+    def __enter__(self) -> None:
+        if self._paused:
+            gc.disable()
+
+    def __exit__(self, *exc: object) -> None:
+        if self._paused:
+            gc.enable()
 
 
 def stopped_status(method: str, iterations: int) -> str:

@@ -48,7 +48,7 @@ from ...models.vehicle import step
 from ...scenario import HumanVehicle, Scenario, index_ahead
 from ...tree import branching_step, observation_steps, predict_before, steps_left
 from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, Plan, Trajectory
-from .deadline import Budget
+from .deadline import Budget, collector_paused
 from .joint_problem import DRIVER_FIELDS, JointPrediction, JointProblem, JointSpec, joint_problem
 from .joint_pruning import CrossingProof, GapProof, StreamHv
 from .planner import TreeMpcConfig
@@ -224,7 +224,13 @@ class JointTreeMpcPlanner:
 
     # -- the interface ----------------------------------------------------------------
     def plan(self, observation: Observation) -> Plan:
-        """One planning cycle; never raises (failures give a fallback plan)."""
+        """One planning cycle; never raises (failures give a fallback plan). With a
+        deadline the garbage collector waits for the cycle's end
+        (:func:`.deadline.collector_paused`)."""
+        with collector_paused(math.isfinite(self.deadline_ms)):
+            return self._one_cycle(observation)
+
+    def _one_cycle(self, observation: Observation) -> Plan:
         start = time.perf_counter()
         budget = Budget(start, self.deadline_ms)
         if budget.finite:

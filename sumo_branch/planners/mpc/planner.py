@@ -80,7 +80,15 @@ from ...tree import (
 from ..base import BranchPlan, Observation, Plan, Trajectory
 from .bounds import CombinationBounds
 from .cycle import NOT_SOLVED, CombinationRecord, Cycle, Solved, SolverRoute
-from .deadline import CUT, DEADLINE_STOP, SHARE_STOP, Budget, stopped_method, stopped_status
+from .deadline import (
+    CUT,
+    DEADLINE_STOP,
+    SHARE_STOP,
+    Budget,
+    collector_paused,
+    stopped_method,
+    stopped_status,
+)
 from .parameters import CycleParameters
 from .problem import (
     AHEAD,
@@ -224,7 +232,13 @@ class TreeMpcPlanner:
 
     # -- the interface ----------------------------------------------------------------
     def plan(self, observation: Observation) -> Plan:
-        """One planning cycle; never raises (failures give a fallback plan)."""
+        """One planning cycle; never raises (failures give a fallback plan). With a
+        deadline the garbage collector waits for the cycle's end
+        (:func:`.deadline.collector_paused`)."""
+        with collector_paused(math.isfinite(self.deadline_ms)):
+            return self._one_cycle(observation)
+
+    def _one_cycle(self, observation: Observation) -> Plan:
         start = time.perf_counter()
         self.last_cycle = None
         self._tubes.observe(observation)
