@@ -186,3 +186,46 @@ def test_a_failed_cycle_follows_the_last_solved_plan(monkeypatch: pytest.MonkeyP
     # and again: still the solved plan, not the fallback's own
     again = planner.plan(replace(observation, t_s=observation.t_s + 0.6))
     assert again.u0_mps2 == pytest.approx(solved.branches[0].av.u_mps2[3])
+
+
+@pytest.mark.sumo
+def test_a_gone_leader_is_nobody_ahead_of_the_gaps_follower(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The stream's head has left: in the gap behind it the reacting follower has nobody
+    ahead of it but the AV (``lead_xi`` stays far ahead), not a car at the absent
+    marker far behind it — for which the HV-HV law would brake it at its limit in the
+    prediction, a gap that looks larger than it is."""
+    from benchmarks.problems import load_cases
+    from sumo_branch.planners.base import innermost
+    from sumo_branch.planners.mpc import joint_planner
+
+    case = next(c for c in load_cases(joint=True) if c.name.startswith("merge_stream"))
+    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": float("inf")})
+    planner = innermost(make_planner("branch", scenario))
+    assert isinstance(planner, joint_planner.JointTreeMpcPlanner)
+    head = planner.stream[0]
+    observation = case.observations[0]
+    humans = list(observation.humans)
+    humans[head] = replace(humans[head], state=None)  # gone
+    observation = replace(observation, humans=tuple(humans))
+    seen: list[tuple[tuple[tuple[int, ...], ...], dict]] = []
+    original = planner._option_values
+
+    def spy(cycle, options):  # type: ignore[no-untyped-def]
+        values = original(cycle, options)
+        seen.append((options, values))
+        return values
+
+    monkeypatch.setattr(planner, "_option_values", spy)
+    plan = planner.plan(observation)
+    assert not plan.fallback, plan.status
+    behind_gone = 0
+    for options, values in seen:
+        for s, option in enumerate(options):
+            if option[0] == 1 and values["react_on"][s] > 0.5:  # the gap just behind it
+                behind_gone += 1
+                assert np.all(values["lead_xi"][:, s] == joint_planner._NOBODY_AHEAD_M), s
+            elif option[0] >= 2 and values["react_on"][s] > 0.5:  # a present leader
+                assert np.all(values["lead_xi"][:, s] > joint_planner._ABSENT_XI_M), s
+    assert behind_gone > 0

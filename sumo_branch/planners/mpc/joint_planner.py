@@ -831,7 +831,8 @@ class JointTreeMpcPlanner:
             if gap < len(self.stream):
                 follower = self.stream[gap]
                 if present[follower]:
-                    self._reacting_slot(react, cycle, s, follower, gap, substeps)
+                    leader_present = gap > 0 and bool(present[self.stream[gap - 1]])
+                    self._reacting_slot(react, cycle, s, follower, gap, substeps, leader_present)
                     fixed_ahead[s, follower] = 1.0
         if self.reacting:
             return {"leader_on": leader_on, "leader_xi": leader_xi, **react}
@@ -849,7 +850,12 @@ class JointTreeMpcPlanner:
         follower: int,
         gap: int,
         substeps: int,
+        leader_present: bool,
     ) -> None:
+        """The reacting follower's parameters in column ``s``; the HV ahead of it is the
+        gap's leader when that one is present (a gone leader is nobody ahead, not a car at
+        ``_ABSENT_XI_M``: the follower would brake at its limit for it in the
+        prediction, an optimistic gap)."""
         tree = cycle.tree
         human = self.humans[follower]
         mode = tree.modes(s)[follower]
@@ -865,7 +871,7 @@ class JointTreeMpcPlanner:
         react["react_offset"][s] = (
             self.scenario.ego_conflict.s_conflict_m - human.ego_conflict.s_conflict_m
         )
-        if gap > 0:
+        if leader_present:
             leader = self.stream[gap - 1]
             react["lead_xi"][:, s] = cycle.fixed_xi[::substeps, s, leader]
             react["lead_v"][:, s] = cycle.fixed_v[:, s, leader]
