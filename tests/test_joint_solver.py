@@ -168,3 +168,21 @@ def test_a_crossing_row_is_the_row_of_the_order_its_option_picks(
                         checked["off" if not on else order] += 1
                         row += 1
     assert min(checked.values()) > 0, checked
+
+
+def test_the_joint_qps_iteration_limit_is_its_own_and_validated() -> None:
+    """The joint tree's QPs have their own HPIPM limit (20: a hard 8-scenario QP ran to
+    the shared limit of 60 in one 183 ms step); both limits must be positive."""
+    from sumo_branch.planners.mpc.solver import SolverSettings
+
+    settings = SolverSettings()
+    assert settings.joint_hpipm_iter_max < settings.hpipm_iter_max
+    hessian = ca.Function("h", [ca.SX.sym("x")], [ca.SX(1)])
+    structure = ([0, 1], [1, 0], [0, 0])
+    for limit in (None, settings.joint_hpipm_iter_max):
+        options = settings.sqp_options(structure, hessian, hpipm_iter_max=limit)
+        expected = settings.hpipm_iter_max if limit is None else limit
+        assert options["qpsol_options"]["hpipm"]["iter_max"] == expected
+    for name in ("hpipm_iter_max", "joint_hpipm_iter_max"):
+        with pytest.raises(ValueError, match=name):
+            SolverSettings(**{name: 0})

@@ -571,6 +571,7 @@ class JointProblem:
                     self._hessian,
                     quick=method == SQP_QUICK,
                     line_search_iter=self.settings.joint_sqp_line_search_iter,
+                    hpipm_iter_max=self.settings.joint_hpipm_iter_max,
                 )
         return self._solvers[method]
 

@@ -81,6 +81,13 @@ class SolverSettings:
             ``speed`` gives the same answers as ``balance`` on every recorded benchmark
             problem and takes 15-35 % less time (``speed_abs`` changes answers).
         hpipm_iter_max: HPIPM's iteration limit per QP.
+        joint_hpipm_iter_max: the same for the joint tree's QPs (several HVs). Its
+            largest QPs (8 stream scenarios, 40 states per stage) take 30-55 ms when
+            HPIPM converges; a hard one ran to the limit of 60 in one step of 183 ms,
+            past the whole budget, in an SQP that failed anyway (``traffic_density``,
+            Robust, 4 HVs, seed 8). At 20: 65 ms there, and the same results on the
+            other 40 recorded 8-scenario solves and 60 recorded 4-scenario crossing
+            solves (HPIPM converges well within 20).
         joint_sqp_line_search_iter: the joint tree's SQP (several HVs) takes full steps
             (``0``) or backtracks up to this many times (CasADi's default is 3). Its
             crossing problems are QPs but for the terminal rows, and at a start that is
@@ -131,6 +138,7 @@ class SolverSettings:
     sqp_tol_du: float = 1e-7
     hpipm_mode: str = "speed"
     hpipm_iter_max: int = 60
+    joint_hpipm_iter_max: int = 20
     joint_sqp_line_search_iter: int = 0
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
@@ -147,6 +155,9 @@ class SolverSettings:
             raise ValueError(
                 f"joint_sqp_line_search_iter {self.joint_sqp_line_search_iter} is negative"
             )
+        for name in ("hpipm_iter_max", "joint_hpipm_iter_max"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} {getattr(self, name)} is not a positive iteration limit")
 
     def for_problems(self) -> SolverSettings:
         """These settings with the planner's search options at their defaults.
@@ -188,6 +199,7 @@ class SolverSettings:
         hessian: ca.Function,
         quick: bool = False,
         line_search_iter: int | None = None,
+        hpipm_iter_max: int | None = None,
     ) -> dict[str, Any]:
         """``nlpsol`` options of the SQP route.
 
@@ -197,6 +209,7 @@ class SolverSettings:
             quick: with the short iteration limit.
             line_search_iter: backtracking steps per iteration (``None``: CasADi's
                 default).
+            hpipm_iter_max: HPIPM's iteration limit (``None``: ``self.hpipm_iter_max``).
         """
         nx, nu, ng = structure
         line_search = {} if line_search_iter is None else {"max_iter_ls": line_search_iter}
@@ -222,7 +235,10 @@ class SolverSettings:
                 # convergence, 1e5 is far beyond any state here and beyond the relaxed
                 # rows' 1e4 offset.
                 "inf": 1e5,
-                "hpipm": {"mode": self.hpipm_mode, "iter_max": self.hpipm_iter_max},
+                "hpipm": {
+                    "mode": self.hpipm_mode,
+                    "iter_max": self.hpipm_iter_max if hpipm_iter_max is None else hpipm_iter_max,
+                },
             },
         }
 
@@ -332,6 +348,7 @@ def make_sqp(
     hessian: ca.Function,
     quick: bool = False,
     line_search_iter: int | None = None,
+    hpipm_iter_max: int | None = None,
 ) -> NumericFunction:
     """An SQP (HPIPM) ``nlpsol`` for a stage-structured NLP ``{x, p, f, g}`` (stopped at the
     wall deadline, like Ipopt: ``sqpmethod`` asks the callback after each QP;
@@ -341,7 +358,7 @@ def make_sqp(
     )
     _callbacks.append(callback)
     options = {
-        **settings.sqp_options(structure, hessian, quick, line_search_iter),
+        **settings.sqp_options(structure, hessian, quick, line_search_iter, hpipm_iter_max),
         "iteration_callback": callback,
     }
     return NumericFunction(ca.nlpsol(name, "sqpmethod", nlp, options))
