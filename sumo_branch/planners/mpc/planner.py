@@ -234,7 +234,7 @@ class TreeMpcPlanner:
     def plan(self, observation: Observation) -> Plan:
         """One planning cycle; never raises (failures give a fallback plan). With a
         deadline the garbage collector waits for the cycle's end
-        (:func:`.deadline.collector_paused`)."""
+        (:class:`.deadline.collector_paused`)."""
         with collector_paused(math.isfinite(self.deadline_ms)):
             return self._one_cycle(observation)
 
