@@ -164,8 +164,6 @@ class JointTreeMpcPlanner:
         self._solve_ms: dict[int, float] = {}
         # the last measured time of the whole tree's rollouts (_cycle) [ms]
         self._rollout_ms = 0.0
-        # the last measured time of one SQP iteration (one QP) per tree size [ms]
-        self._qp_ms: dict[int, float] = {}
         # an SQP step's time per tree size to plan for [ms]: the slowest seen, decaying
         # by STEP_DECAY per cycle, first the warm-up's QP times QP_WARMUP_FACTOR
         self._qp_worst_ms: dict[int, float] = {}
@@ -763,8 +761,6 @@ class JointTreeMpcPlanner:
             self._qp_worst_ms[size] = max(step_ms, self._qp_worst_ms.get(size, 0.0))
         if method == SQP and cycle.tree.n_columns > 1:
             self._solve_ms[cycle.tree.n_columns] = result.solve_ms
-            if result.iterations > 0:
-                self._qp_ms[cycle.tree.n_columns] = result.solve_ms / result.iterations
         prediction = problem.predict(result.x, p) if result.success else None
         solved = _Solved(options, result, prediction, p)  # type: ignore[arg-type]
         if result.success and result.f < self._incumbent_cost - 1e-9:

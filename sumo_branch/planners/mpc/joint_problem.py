@@ -408,9 +408,10 @@ class JointProblem:
         mask = p["react_before"][k, s]
         return p["react_on"][s] * (mask * u_before + (1 - mask) * u_after)
 
-    def _relax(self, on: Any, ahead: Any, order: str) -> Any:
-        """``1e4`` where a row does not apply (the other order, slot off), minus the margin."""
-        off = (1 - ahead) if order == AHEAD else ahead
+    def _relax(self, on: Any, ahead: Any, order: str | None) -> Any:
+        """``1e4`` where a row does not apply (the other order, slot off), minus the margin;
+        ``order=None``: the row of the option's own order (off only with the slot)."""
+        off = 0.0 if order is None else (1 - ahead) if order == AHEAD else ahead
         return RELAX_M * (off + 1 - on) - SAFETY_MARGIN_M
 
     def _path_rows(
@@ -463,7 +464,7 @@ class JointProblem:
             ((order, row),) = by_order.items()
             return row - self._relax(on, ahead, order)
         selected = ahead * by_order[AHEAD] + (1 - ahead) * by_order[BEHIND]
-        return selected - (RELAX_M * (1 - on) - SAFETY_MARGIN_M)
+        return selected - self._relax(on, ahead, None)
 
     @staticmethod
     def _tube(p: dict[str, ca.SX], order: str, row: int, i: int) -> Any:
