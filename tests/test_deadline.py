@@ -305,17 +305,13 @@ def test_the_garbage_collector_waits_for_the_cycles_end(
     from sumo_branch.planners.mpc import joint_problem, problem
 
     seen: list[bool] = []
-    for module, cls in (
-        (problem, problem.TreeProblem),
-        (joint_problem, joint_problem.JointProblem),
-    ):
-        original = cls.solve
+    for cls in (problem.TreeProblem, joint_problem.JointProblem):
 
-        def spy(self, *args, _original=original, **kwargs):  # type: ignore[no-untyped-def]
+        def spy(self, *args, _original=cls.solve, **kwargs):  # type: ignore[no-untyped-def]
             seen.append(gc.isenabled())
             return _original(self, *args, **kwargs)
 
-        monkeypatch.setattr(module.__dict__[cls.__name__], "solve", spy)
+        monkeypatch.setattr(cls, "solve", spy)
     joint = next(c for c in load_cases(joint=True) if c.name.startswith("intersection_two_way"))
     for case in (cases["merge_keep"], joint):
         scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": deadline_ms})
