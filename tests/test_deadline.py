@@ -155,6 +155,71 @@ def test_with_a_plan_in_hand_the_rescues_wait_for_their_share(cases: dict[str, C
     assert left > 0  # the recorded merge has rescues to leave (cycles 1-5)
 
 
+def test_an_unpromising_contender_waits_for_its_share(cases: dict[str, Case]) -> None:
+    """``unpromising_share``: with a plan in hand, a contender SQP could not solve last
+    cycle, or that then cost more than the plan in hand by ``promising_margin``, is tried
+    only within its share. With a share no try fits in, each such contender is left as
+    cut before any attempt, the others and last cycle's best are solved, and the plan is
+    the best solved one (a budget that never runs out otherwise)."""
+    case = cases["merge_keep"]
+    scenario = case.load_scenario()
+    settings = replace(_planner(case).solver_settings, unpromising_share=1e-12)
+    planner = TreeMpcPlanner(scenario, CONFIGS["branch"], solver_settings=settings)
+    planner.plan(case.observations[0])  # the exhaustive first cycle: costs and failures
+    planner.deadline_ms = 1e9
+    margin = settings.promising_margin
+    left = 0
+    for obs in case.observations[1:10]:
+        failed, costs = set(planner._failed), dict(planner._costs)
+        previous = planner._best_orders
+        plan = planner.plan(obs)
+        assert not plan.fallback
+        check_plan(plan, scenario, obs)
+        solved = [c for c in plan.info["combinations"] if c["cost"] is not None]
+        assert plan.cost == min(c["cost"] for c in solved)
+        for c in plan.info["combinations"]:
+            orders = tuple(c["orders"])
+            if c["status"] != "cut: unpromising share":
+                continue
+            left += 1
+            assert c["attempts"] == 0 and orders != previous
+            # unpromising: failed, or dearer than the plan in hand (>= the cycle's best)
+            assert orders in failed or costs[orders] > plan.cost + margin * abs(plan.cost)
+    assert left > 0  # the recorded merge's first cycles have unpromising contenders
+
+
+def test_only_an_unpromising_contender_gets_an_earlier_end(cases: dict[str, Case]) -> None:
+    """The rule itself: last cycle's best, a contender never solved nor failed, and one
+    within ``promising_margin`` of the plan in hand run to the budget's end; a failed one
+    or a dear one ends ``unpromising_share`` of the budget after the plan was in hand;
+    nothing ends early without a plan in hand or without a budget."""
+    planner = _planner(cases["merge_keep"])
+    settings = planner.solver_settings
+    share, margin = settings.unpromising_share, settings.promising_margin
+    a, b, c, d, e = [tuple(x) for x in planner.combinations[:5]]
+    planner._best_orders = a
+    planner._failed = {b}
+    planner._costs = {a: 10.0, c: 10.0 * (1 + margin) + 1e-6, d: 10.0 * (1 + margin)}
+    best = type("Best", (), {"result": type("R", (), {"f": 10.0})()})()
+    planner._budget = Budget(time.perf_counter(), 100.0)
+    planner._in_hand_ms = 7.0
+    end = 7.0 + share * 100.0
+    assert planner._unpromising_end_ms(a, best) == math.inf  # last cycle's best
+    assert planner._unpromising_end_ms(b, best) == end  # failed last cycle
+    assert planner._unpromising_end_ms(c, best) == end  # dearer than the margin
+    assert planner._unpromising_end_ms(d, best) == math.inf  # within it
+    assert planner._unpromising_end_ms(e, best) == math.inf  # nothing known
+    assert planner._unpromising_end_ms(b, None) == math.inf  # no plan in hand
+    planner._in_hand_ms = None  # (an infinite budget never records one)
+    assert planner._unpromising_end_ms(b, best) == math.inf
+    # the block's end holds for the running solves too, and is lifted after it
+    budget = Budget(time.perf_counter(), 100.0)
+    with budget.ending(5.0):
+        assert budget.wall_time_s() == pytest.approx(budget.start_s + 5e-3)
+        assert budget.wall_time_s(limit_ms=50.0) == pytest.approx(budget.start_s + 5e-3)
+    assert budget.wall_time_s() == pytest.approx(budget.start_s + 0.1)
+
+
 @pytest.mark.parametrize("method", [IPOPT, SQP])
 def test_a_solve_stops_at_the_wall_deadline(cases: dict[str, Case], method: str) -> None:
     """Ipopt and SQP stop at the wall deadline after their current iteration (an Ipopt

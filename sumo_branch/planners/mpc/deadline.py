@@ -17,12 +17,16 @@ import time
 from dataclasses import dataclass, field
 
 from .problem import Orders
+from .solver import set_wall_deadline
 
 #: ``status`` prefix of a combination the deadline left (partly) unsolved.
 CUT = "cut"
 #: What stopped a running solve, in its ``status`` (:func:`stopped_status`).
 DEADLINE_STOP = "deadline stopped"
 SHARE_STOP = "rescue share stopped"
+UNPROMISING_STOP = "unpromising share stopped"
+#: ``status`` of an unpromising contender its share left no room for.
+UNPROMISING_CUT = "unpromising share"
 
 
 class collector_paused:  # a context manager, named like contextlib.suppress
@@ -60,7 +64,7 @@ def stopped_status(method: str, iterations: int) -> str:
 def stopped_method(status: str) -> str | None:
     """The route a stopped solve ran (``sqp``, ``sqp_quick``, ``ipopt``), ``None`` if the
     status is not a stopped solve's."""
-    for stop in (DEADLINE_STOP, SHARE_STOP):
+    for stop in (DEADLINE_STOP, SHARE_STOP, UNPROMISING_STOP):
         prefix = f"{CUT}: {stop} "
         if status.startswith(prefix):
             return status[len(prefix) :].split(" ", 1)[0]
@@ -75,11 +79,19 @@ class Budget:
         start_s: ``time.perf_counter()`` (monotonic) at the start of ``plan()`` [s].
         budget_ms: the time budget [ms] (``inf``: none).
         unsolved: the combinations the deadline left unsolved, in visiting order.
+        end_ms: an earlier end for the work in progress [ms after the start] (``inf``:
+            none; :meth:`ending`).
     """
 
     start_s: float
     budget_ms: float = math.inf
     unsolved: list[Orders] = field(default_factory=list)
+    end_ms: float = math.inf
+
+    def ending(self, end_ms: float) -> _Ending:
+        """A block during which the budget ends at ``end_ms`` [ms after the start] if
+        that is sooner, running solves included (:func:`.solver.set_wall_deadline`)."""
+        return _Ending(self, end_ms)
 
     @property
     def finite(self) -> bool:
@@ -98,7 +110,9 @@ class Budget:
         """
         if not self.finite:
             return True
-        limit = self.budget_ms if limit_ms is None else min(limit_ms, self.budget_ms)
+        limit = min(self.budget_ms, self.end_ms)
+        if limit_ms is not None:
+            limit = min(limit, limit_ms)
         return self.elapsed_ms() + expected_ms < limit
 
     def wall_time_s(self, limit_ms: float | None = None) -> float:
@@ -106,7 +120,9 @@ class Budget:
         start, when given and sooner) [s]; ``inf`` without a budget."""
         if not self.finite:
             return math.inf
-        limit = self.budget_ms if limit_ms is None else min(limit_ms, self.budget_ms)
+        limit = min(self.budget_ms, self.end_ms)
+        if limit_ms is not None:
+            limit = min(limit, limit_ms)
         return self.start_s + limit * 1e-3
 
     def cut(self, orders: Orders) -> None:
@@ -127,3 +143,20 @@ class Budget:
             "unsolved": [list(orders) for orders in self.unsolved],
             "budget_used_ms": self.elapsed_ms(),
         }
+
+
+class _Ending:
+    """:meth:`Budget.ending`'s block (a class: no generator to allocate at its exit)."""
+
+    def __init__(self, budget: Budget, end_ms: float) -> None:
+        self._budget = budget
+        self._end_ms = end_ms
+        self._outer_ms = budget.end_ms
+
+    def __enter__(self) -> None:
+        self._budget.end_ms = min(self._outer_ms, self._end_ms)
+        set_wall_deadline(self._budget.wall_time_s())
+
+    def __exit__(self, *exc: object) -> None:
+        self._budget.end_ms = self._outer_ms
+        set_wall_deadline(self._budget.wall_time_s())

@@ -33,8 +33,10 @@ the best that passes the constraint check: a solved combination, last cycle's pl
 shifted (the *incumbent*, checked on this cycle's problem), else the fallback's
 comfortable braking, checked too. With a finite budget, once a plan is in hand the
 expensive tries (Ipopt rescues, a first cycle's long SQP) get
-``SolverSettings.rescue_share`` of it only, counted from the first of them, and a first
-cycle gives every contender its
+``SolverSettings.rescue_share`` of it only, counted from the first of them; an
+*unpromising* contender (SQP failed on it last cycle, or it cost more than the plan in
+hand by ``promising_margin``) gets ``unpromising_share`` of it, counted from the moment
+the first plan was in hand; and a first cycle gives every contender its
 short SQP tries before any gets the long one; otherwise the visiting order is the
 exhaustive search's, and ``deadline_ms = inf`` gives its plans bit for bit.
 
@@ -84,6 +86,8 @@ from .deadline import (
     CUT,
     DEADLINE_STOP,
     SHARE_STOP,
+    UNPROMISING_CUT,
+    UNPROMISING_STOP,
     Budget,
     collector_paused,
     stopped_method,
@@ -203,6 +207,8 @@ class TreeMpcPlanner:
         self.deadline_ms: float = planner.budget_ms
         self._budget = Budget(time.perf_counter())
         self._rescues_from_ms: float | None = None
+        # when the cycle's first plan was in hand [ms after its start] (None: not yet)
+        self._in_hand_ms: float | None = None
         # the last measured time of a solve per (method, whole tree) [ms]
         self._solve_time_ms: dict[tuple[str, bool], float] = {}
         # with a budget: (orders, plain shift, duals) of the second starts still to run
@@ -244,6 +250,7 @@ class TreeMpcPlanner:
         self._tubes.observe(observation)
         self._budget = Budget(start, self.deadline_ms)
         self._rescues_from_ms = None
+        self._in_hand_ms = None
         self._plain_pending = []
         if self._budget.finite:
             set_wall_deadline(start + self.deadline_ms * 1e-3)
@@ -428,7 +435,15 @@ class TreeMpcPlanner:
                 route = SolverRoute.SQP
             else:
                 route = SolverRoute.SQP_QUICK
-            best, solved = self._try(orders, observation, cycle, best, entries, route)
+            end_ms = self._unpromising_end_ms(orders, best)
+            if not budget.fits(0.0, end_ms):  # unpromising, and its share is spent
+                entries[orders] = CombinationRecord(orders, f"{CUT}: {UNPROMISING_CUT}")
+                budget.cut(orders)
+                continue
+            with budget.ending(end_ms):
+                best, solved = self._try(orders, observation, cycle, best, entries, route)
+            if end_ms < budget.budget_ms:
+                self._mark_unpromising_stop(orders, entries)
             entry = entries[orders]
             if entry.status.startswith(CUT):
                 budget.cut(orders)
@@ -535,26 +550,64 @@ class TreeMpcPlanner:
         budget = self._budget
         first = entries[orders]
         limit = self._share_limit_ms(best is not None)
+        end_ms = self._unpromising_end_ms(orders, best)
         method = IPOPT if route is SolverRoute.IPOPT else SQP
-        if not budget.fits(self._expected_ms(method, cycle.tree.realised is None), limit):
-            entries[orders] = replace(first, status=f"{CUT}: {first.status}")
-            budget.cut(orders)
-            return best, False
-        set_wall_deadline(budget.wall_time_s(limit))
-        try:
-            best, solved = self._try(orders, observation, cycle, best, entries, route)
-        finally:
-            set_wall_deadline(budget.wall_time_s())
+        with budget.ending(end_ms):
+            room = budget.fits(self._expected_ms(method, cycle.tree.realised is None), limit)
+            if not room:
+                entries[orders] = replace(first, status=f"{CUT}: {first.status}")
+                budget.cut(orders)
+                return best, False
+            set_wall_deadline(budget.wall_time_s(limit))
+            try:
+                best, solved = self._try(orders, observation, cycle, best, entries, route)
+            finally:
+                set_wall_deadline(budget.wall_time_s())
         later = entries[orders]
         if later.status.startswith(CUT):
             if later.status == f"{CUT}: deadline":  # no room left for it after all
                 later = replace(later, status=f"{CUT}: {first.status}")
+            elif end_ms < min(limit or math.inf, budget.budget_ms):  # its own share's end
+                stopped = later.status.replace(DEADLINE_STOP, UNPROMISING_STOP)
+                later = replace(later, status=stopped)
             elif limit is not None:  # stopped at the share
                 stopped = later.status.replace(DEADLINE_STOP, SHARE_STOP)
                 later = replace(later, status=stopped)
             budget.cut(orders)
         entries[orders] = first.then(later)
         return best, solved
+
+    def _unpromising_end_ms(self, orders: Orders, best: Solved | None) -> float:
+        """When the tries of ``orders`` must end [ms after the cycle's start]: ``inf``
+        unless a plan is in hand and ``orders`` is unpromising — SQP could not solve it
+        last cycle, or it then cost more than the plan in hand's cost by
+        ``promising_margin`` (relative) — then ``unpromising_share`` of the budget after
+        the cycle's first plan was in hand. A contender never solved nor failed, and
+        last cycle's best, are promising.
+        """
+        settings = self.solver_settings
+        if best is None or self._in_hand_ms is None or settings.unpromising_share >= 1.0:
+            return math.inf
+        if orders == self._best_orders:
+            return math.inf
+        cost = best.result.f
+        last = self._costs.get(orders)
+        failed = orders in self._failed
+        costly = last is not None and last > cost + settings.promising_margin * abs(cost)
+        if not (failed or costly):
+            return math.inf
+        return self._in_hand_ms + settings.unpromising_share * self._budget.budget_ms
+
+    def _mark_unpromising_stop(
+        self, orders: Orders, entries: dict[Orders, CombinationRecord]
+    ) -> None:
+        """Name the unpromising share, not the deadline, where its end stopped a try."""
+        entry = entries[orders]
+        if entry.status.startswith(f"{CUT}: {DEADLINE_STOP}"):
+            status = entry.status.replace(DEADLINE_STOP, UNPROMISING_STOP)
+            entries[orders] = replace(entry, status=status)
+        elif entry.status == f"{CUT}: deadline" and self._budget.fits():
+            entries[orders] = replace(entry, status=f"{CUT}: {UNPROMISING_CUT}")
 
     def _share_limit_ms(self, plan_in_hand: bool) -> float | None:
         """When the cycle's expensive tries must end [ms after the cycle's start]:
@@ -590,6 +643,8 @@ class TreeMpcPlanner:
         self._stopped.pop(orders, None)
         self._warm[orders] = (observation.t_s, prediction.u)
         self._costs[orders] = float(result.f)
+        if best is None and self._budget.finite:
+            self._in_hand_ms = self._budget.elapsed_ms()
         if best is None or result.f < best.result.f:
             return Solved(orders, result, prediction), True
         return best, True
@@ -715,9 +770,10 @@ class TreeMpcPlanner:
             first = entries[orders]
             assert first.cost is not None
             problem, p = self.problem(orders), cycle.p
-            second = self._unnudged_try(problem, p, duals, plain)
+            with self._budget.ending(self._unpromising_end_ms(orders, best)):
+                second = self._unnudged_try(problem, p, duals, plain)
             if second is None:
-                break  # no room left (or the deadline stopped it)
+                continue  # no room left for it (or the deadline stopped it)
             better = second.success and second.f < first.cost
             record = CombinationRecord(
                 orders,

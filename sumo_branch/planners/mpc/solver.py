@@ -123,6 +123,18 @@ class SolverSettings:
             from the cycle's start, the SQP pass of 31-39 ms left them nothing on the
             merge study's hard cycles.) Without a plan in hand they may use the whole
             budget. No effect with ``deadline_ms = inf``.
+        unpromising_share: with a finite deadline and a plan in hand, a contender that is
+            *unpromising* — SQP could not solve it last cycle, or its cost last cycle
+            exceeded the plan in hand's by more than ``promising_margin`` — is tried
+            only within this fraction of the deadline, counted from the moment the
+            first plan of the cycle was in hand, and stopped at its end (its iterate
+            kept as next cycle's guess). On the recorded merge problems the cycles
+            before the HV decides spent 45-90 ms on two such contenders (the AV ahead
+            of the keep and slow HV, 1.3-4 times the winner's cost, or failing) at every
+            cycle; at 0.2 they end within ~35 ms and lose 0.15 % of the cost (measured
+            in docs/benchmark.md). ``1``: no such limit (as up to this setting). No
+            effect with ``deadline_ms = inf``.
+        promising_margin: see ``unpromising_share`` (relative).
     """
 
     method: str = SQP
@@ -143,6 +155,8 @@ class SolverSettings:
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
     rescue_share: float = 0.3
+    unpromising_share: float = 0.2
+    promising_margin: float = 0.25
     unnudged_start: bool = True
     drop_equivalent: bool = True
 
@@ -151,6 +165,10 @@ class SolverSettings:
             raise ValueError(f"solver method '{self.method}' is not '{SQP}' or '{IPOPT}'")
         if not 0.0 < self.rescue_share <= 1.0:
             raise ValueError(f"rescue_share {self.rescue_share} is not in (0, 1]")
+        if not 0.0 < self.unpromising_share <= 1.0:
+            raise ValueError(f"unpromising_share {self.unpromising_share} is not in (0, 1]")
+        if not self.promising_margin >= 0.0:
+            raise ValueError(f"promising_margin {self.promising_margin} is not >= 0")
         if self.joint_sqp_line_search_iter < 0:
             raise ValueError(
                 f"joint_sqp_line_search_iter {self.joint_sqp_line_search_iter} is negative"
@@ -164,7 +182,8 @@ class SolverSettings:
 
         A tree problem (its NLP, its solvers and their feasibility check) depends only
         on the solver options; the search options (``rescue_every_combination``,
-        ``warm_start_duals``, ``rescue_share``, ``unnudged_start``, ``drop_equivalent``)
+        ``warm_start_duals``, ``rescue_share``, ``unpromising_share``,
+        ``promising_margin``, ``unnudged_start``, ``drop_equivalent``)
         are the planner's. Problems are built per these settings, so planners that
         differ only in their search share them.
         """
@@ -174,6 +193,8 @@ class SolverSettings:
             rescue_every_combination=default.rescue_every_combination,
             warm_start_duals=default.warm_start_duals,
             rescue_share=default.rescue_share,
+            unpromising_share=default.unpromising_share,
+            promising_margin=default.promising_margin,
             unnudged_start=default.unnudged_start,
             drop_equivalent=default.drop_equivalent,
         )
