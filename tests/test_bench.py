@@ -188,6 +188,16 @@ def test_quick_json_structure(quick: dict) -> None:
         assert loop["planning_cycles"] == round(settings.duration_s / settings.planner.period_s)
         assert loop["real_time_factor"] == pytest.approx(loop["duration_s"] / loop["wall_s"])
         assert not loop["collision"]
+        # the control loop without the engagement solve: a real solve with a deadline
+        # (the first problem, ~0.1-0.5 s), a no-op without one
+        assert 0.0 < loop["loop_wall_s"] <= max(loop["wall_s_runs"])
+        assert loop["loop_real_time_factor"] == pytest.approx(
+            loop["duration_s"] / loop["loop_wall_s"]
+        )
+        if loop["deadline_ms"] is None:
+            assert loop["prepare_s"] < 1e-3
+        else:
+            assert 1e-3 < loop["prepare_s"] < max(loop["wall_s_runs"])
     # the closed loops ran in one worker, one after the other: its peak is theirs (435 MB)
     peaks = [loop["peak_rss_mb"] for loop in document["closed_loop"]]
     assert document["peak_memory_mb"]["worker"] == max(peaks) > 0.0
