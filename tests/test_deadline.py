@@ -158,9 +158,10 @@ def test_with_a_plan_in_hand_the_rescues_wait_for_their_share(cases: dict[str, C
 def test_an_unpromising_contender_waits_for_its_share(cases: dict[str, Case]) -> None:
     """``unpromising_share``: with a plan in hand, a contender SQP could not solve last
     cycle, or that then cost more than the plan in hand by ``promising_margin``, is tried
-    only within its share. With a share no try fits in, each such contender is left as
-    cut before any attempt, the others and last cycle's best are solved, and the plan is
-    the best solved one (a budget that never runs out otherwise)."""
+    only until its share of the budget has passed. With a share no try fits in, each
+    such contender is left as cut before any attempt, the others and last cycle's best
+    are solved, and the plan is the best solved one (a budget that never runs out
+    otherwise)."""
     case = cases["merge_keep"]
     scenario = case.load_scenario()
     settings = replace(_planner(case).solver_settings, unpromising_share=1e-12)
@@ -191,8 +192,8 @@ def test_an_unpromising_contender_waits_for_its_share(cases: dict[str, Case]) ->
 def test_only_an_unpromising_contender_gets_an_earlier_end(cases: dict[str, Case]) -> None:
     """The rule itself: last cycle's best, a contender never solved nor failed, and one
     within ``promising_margin`` of the plan in hand run to the budget's end; a failed one
-    or a dear one ends ``unpromising_share`` of the budget after the plan was in hand;
-    nothing ends early without a plan in hand or without a budget."""
+    or a dear one ends once ``unpromising_share`` of the budget has passed; nothing ends
+    early without a plan in hand or without a budget."""
     planner = _planner(cases["merge_keep"])
     settings = planner.solver_settings
     share, margin = settings.unpromising_share, settings.promising_margin
@@ -202,15 +203,14 @@ def test_only_an_unpromising_contender_gets_an_earlier_end(cases: dict[str, Case
     planner._costs = {a: 10.0, c: 10.0 * (1 + margin) + 1e-6, d: 10.0 * (1 + margin)}
     best = type("Best", (), {"result": type("R", (), {"f": 10.0})()})()
     planner._budget = Budget(time.perf_counter(), 100.0)
-    planner._in_hand_ms = 7.0
-    end = 7.0 + share * 100.0
+    end = share * 100.0
     assert planner._unpromising_end_ms(a, best) == math.inf  # last cycle's best
     assert planner._unpromising_end_ms(b, best) == end  # failed last cycle
     assert planner._unpromising_end_ms(c, best) == end  # dearer than the margin
     assert planner._unpromising_end_ms(d, best) == math.inf  # within it
     assert planner._unpromising_end_ms(e, best) == math.inf  # nothing known
     assert planner._unpromising_end_ms(b, None) == math.inf  # no plan in hand
-    planner._in_hand_ms = None  # (an infinite budget never records one)
+    planner._budget = Budget(time.perf_counter(), math.inf)  # no budget
     assert planner._unpromising_end_ms(b, best) == math.inf
     # the block's end holds for the running solves too, and is lifted after it
     budget = Budget(time.perf_counter(), 100.0)

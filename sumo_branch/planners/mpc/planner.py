@@ -35,8 +35,8 @@ comfortable braking, checked too. With a finite budget, once a plan is in hand t
 expensive tries (Ipopt rescues, a first cycle's long SQP) get
 ``SolverSettings.rescue_share`` of it only, counted from the first of them; an
 *unpromising* contender (SQP failed on it last cycle, or it cost more than the plan in
-hand by ``promising_margin``) gets ``unpromising_share`` of it, counted from the moment
-the first plan was in hand; and a first cycle gives every contender its
+hand by ``promising_margin``) is tried only until ``unpromising_share`` of it has
+passed; and a first cycle gives every contender its
 short SQP tries before any gets the long one; otherwise the visiting order is the
 exhaustive search's, and ``deadline_ms = inf`` gives its plans bit for bit.
 
@@ -207,8 +207,6 @@ class TreeMpcPlanner:
         self.deadline_ms: float = planner.budget_ms
         self._budget = Budget(time.perf_counter())
         self._rescues_from_ms: float | None = None
-        # when the cycle's first plan was in hand [ms after its start] (None: not yet)
-        self._in_hand_ms: float | None = None
         # the last measured time of a solve per (method, whole tree) [ms]
         self._solve_time_ms: dict[tuple[str, bool], float] = {}
         # with a budget: (orders, plain shift, duals) of the second starts still to run
@@ -250,7 +248,6 @@ class TreeMpcPlanner:
         self._tubes.observe(observation)
         self._budget = Budget(start, self.deadline_ms)
         self._rescues_from_ms = None
-        self._in_hand_ms = None
         self._plain_pending = []
         if self._budget.finite:
             set_wall_deadline(start + self.deadline_ms * 1e-3)
@@ -425,6 +422,11 @@ class TreeMpcPlanner:
                 entries[orders] = CombinationRecord(orders, f"{CUT}: deadline")
                 budget.cut(orders)
                 continue
+            end_ms = self._unpromising_end_ms(orders, best)
+            if not budget.fits(0.0, end_ms):  # unpromising, its share spent: not even a bound
+                entries[orders] = CombinationRecord(orders, f"{CUT}: {UNPROMISING_CUT}")
+                budget.cut(orders)
+                continue
             if best is not None and bound.exceeds(orders, best.result.f):
                 status = f"bounded: {bound.value(orders):.6g} >= {best.result.f:.6g}"
                 entries[orders] = CombinationRecord(orders, status)
@@ -435,11 +437,6 @@ class TreeMpcPlanner:
                 route = SolverRoute.SQP
             else:
                 route = SolverRoute.SQP_QUICK
-            end_ms = self._unpromising_end_ms(orders, best)
-            if not budget.fits(0.0, end_ms):  # unpromising, and its share is spent
-                entries[orders] = CombinationRecord(orders, f"{CUT}: {UNPROMISING_CUT}")
-                budget.cut(orders)
-                continue
             with budget.ending(end_ms):
                 best, solved = self._try(orders, observation, cycle, best, entries, route)
             if end_ms < budget.budget_ms:
@@ -579,14 +576,13 @@ class TreeMpcPlanner:
 
     def _unpromising_end_ms(self, orders: Orders, best: Solved | None) -> float:
         """When the tries of ``orders`` must end [ms after the cycle's start]: ``inf``
-        unless a plan is in hand and ``orders`` is unpromising — SQP could not solve it
-        last cycle, or it then cost more than the plan in hand's cost by
-        ``promising_margin`` (relative) — then ``unpromising_share`` of the budget after
-        the cycle's first plan was in hand. A contender never solved nor failed, and
-        last cycle's best, are promising.
+        unless there is a budget, a plan is in hand and ``orders`` is unpromising — SQP
+        could not solve it last cycle, or it then cost more than the plan in hand's cost
+        by ``promising_margin`` (relative) — then ``unpromising_share`` of the budget.
+        A contender never solved nor failed, and last cycle's best, are promising.
         """
         settings = self.solver_settings
-        if best is None or self._in_hand_ms is None or settings.unpromising_share >= 1.0:
+        if best is None or not self._budget.finite or settings.unpromising_share >= 1.0:
             return math.inf
         if orders == self._best_orders:
             return math.inf
@@ -596,7 +592,7 @@ class TreeMpcPlanner:
         costly = last is not None and last > cost + settings.promising_margin * abs(cost)
         if not (failed or costly):
             return math.inf
-        return self._in_hand_ms + settings.unpromising_share * self._budget.budget_ms
+        return settings.unpromising_share * self._budget.budget_ms
 
     def _mark_unpromising_stop(
         self, orders: Orders, entries: dict[Orders, CombinationRecord]
@@ -643,8 +639,6 @@ class TreeMpcPlanner:
         self._stopped.pop(orders, None)
         self._warm[orders] = (observation.t_s, prediction.u)
         self._costs[orders] = float(result.f)
-        if best is None and self._budget.finite:
-            self._in_hand_ms = self._budget.elapsed_ms()
         if best is None or result.f < best.result.f:
             return Solved(orders, result, prediction), True
         return best, True

@@ -126,14 +126,14 @@ class SolverSettings:
         unpromising_share: with a finite deadline and a plan in hand, a contender that is
             *unpromising* — SQP could not solve it last cycle, or its cost last cycle
             exceeded the plan in hand's by more than ``promising_margin`` — is tried
-            only within this fraction of the deadline, counted from the moment the
-            first plan of the cycle was in hand, and stopped at its end (its iterate
-            kept as next cycle's guess). On the recorded merge problems the cycles
-            before the HV decides spent 45-90 ms on two such contenders (the AV ahead
-            of the keep and slow HV, 1.3-4 times the winner's cost, or failing) at every
-            cycle; at 0.2 they end within ~35 ms and lose 0.15 % of the cost (measured
-            in docs/benchmark.md). ``1``: no such limit (as up to this setting). No
-            effect with ``deadline_ms = inf``.
+            (and its bound computed) only until this fraction of the deadline has passed
+            since the cycle's start, and stopped then (its iterate kept as next cycle's
+            guess): with a plan in hand early, the cycle's tail does not grow with the
+            host's slowness. On the recorded merge problems the cycles before the HV
+            decides spent 45-90 ms on two such contenders (the AV ahead of the keep and
+            the slow HV, 1.3-4 times the winner's cost, or failing) at every cycle (README
+            "The deadline"). ``1``: no such limit (as up to this setting). No effect with
+            ``deadline_ms = inf``.
         promising_margin: see ``unpromising_share`` (relative).
     """
 
@@ -155,7 +155,7 @@ class SolverSettings:
     rescue_every_combination: bool = True
     warm_start_duals: bool = True
     rescue_share: float = 0.3
-    unpromising_share: float = 0.2
+    unpromising_share: float = 0.3
     promising_margin: float = 0.25
     unnudged_start: bool = True
     drop_equivalent: bool = True
