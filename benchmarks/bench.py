@@ -1134,7 +1134,7 @@ def _loop_only(loop: dict[str, Any]) -> str:
         return ""
     return (
         f"; the control loop {loop['loop_wall_s']:.2f} s, {loop['loop_real_time_factor']:.1f}x, "
-        f"after the engagement solve (`prepare`) of {engagement:.2f} s"
+        f"after the engagement solve (`prepare`) of {engagement * 1e3:.0f} ms"
     )
 
 
