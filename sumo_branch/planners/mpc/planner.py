@@ -549,17 +549,12 @@ class TreeMpcPlanner:
         limit = self._share_limit_ms(best is not None)
         end_ms = self._unpromising_end_ms(orders, best)
         method = IPOPT if route is SolverRoute.IPOPT else SQP
-        with budget.ending(end_ms):
-            room = budget.fits(self._expected_ms(method, cycle.tree.realised is None), limit)
-            if not room:
+        with budget.ending(min(end_ms, math.inf if limit is None else limit)):
+            if not budget.fits(self._expected_ms(method, cycle.tree.realised is None)):
                 entries[orders] = replace(first, status=f"{CUT}: {first.status}")
                 budget.cut(orders)
                 return best, False
-            set_wall_deadline(budget.wall_time_s(limit))
-            try:
-                best, solved = self._try(orders, observation, cycle, best, entries, route)
-            finally:
-                set_wall_deadline(budget.wall_time_s())
+            best, solved = self._try(orders, observation, cycle, best, entries, route)
         later = entries[orders]
         if later.status.startswith(CUT):
             if later.status == f"{CUT}: deadline":  # no room left for it after all
