@@ -43,8 +43,7 @@ import numpy as np
 
 from ...joint_tree import HumanModes, JointTree
 from ...kinds.safety import AHEAD, BEHIND
-from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
-from ...models.vehicle import step
+from ...models.humans import HumanPolicy, PolicyKind
 from ...scenario import HumanVehicle, Scenario, index_ahead
 from ...tree import branching_step, observation_steps, predict_before, steps_left
 from ..base import BranchPlan, HumanBranchPlan, HumanObservation, Observation, Plan, Trajectory
@@ -52,6 +51,7 @@ from .deadline import Budget, collector_paused
 from .joint_problem import DRIVER_FIELDS, JointPrediction, JointProblem, JointSpec, joint_problem
 from .joint_pruning import CrossingProof, GapProof, StreamHv
 from .planner import TreeMpcConfig
+from .rollouts import blind_rollout, prepare_blind_rollout
 from .solver import (
     IPOPT,
     SQP,
@@ -179,6 +179,7 @@ class JointTreeMpcPlanner:
         # this cycle's rollouts by (modes, pi_before mask, predecessors): the same
         # scenario in the reduced and the whole tree, and a padding copy, rolls once
         self._rolled: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
+        prepare_blind_rollout(len(self.humans), self.n_steps, self.dt_s)
         #: the tree sizes with a built NLP: powers of two up to max_scenarios (a tree is
         #: padded to the next one), built now so that no cycle pays for a construction
         self.sizes = sorted({min(2**i, self.max_scenarios) for i in range(8)})
@@ -261,9 +262,10 @@ class JointTreeMpcPlanner:
         self._rolled = {}  # this cycle's stream rollouts (_fixed_trajectories)
         self._searched_at = None
         modes = self._all_modes(observation)
-        whole = JointTree.build(
+        whole_tree = JointTree.build(
             modes, self.n_steps, self.max_scenarios, tie_all=self.config.tie_all
-        ).n_columns
+        )
+        whole = whole_tree.n_columns
         searches: list[tuple[_Cycle, _Solved | None, list[dict[str, Any]], bool]] = []
         if budget.finite and whole > 1:
             # a plan in hand first: the tree of the most probable scenario alone (a few
@@ -272,13 +274,13 @@ class JointTreeMpcPlanner:
             searches.append((reduced, *self._search(reduced, budget, observation.t_s, quick=True)))
             if budget.fits(self._expected_ms(whole) + self._rollout_ms):
                 rolled = time.perf_counter()
-                full = self._cycle(observation, modes, self.max_scenarios)
+                full = self._cycle(observation, modes, self.max_scenarios, whole_tree)
                 self._rollout_ms = (time.perf_counter() - rolled) * 1e3
                 searches.append((full, *self._search(full, budget, observation.t_s)))
             else:
                 searches.append((reduced, None, [], True))
         else:
-            full = self._cycle(observation, modes, self.max_scenarios)
+            full = self._cycle(observation, modes, self.max_scenarios, whole_tree)
             searches.append((full, *self._search(full, budget, observation.t_s)))
         self._searched_at = time.perf_counter()
         tried = [c for _, _, combos, _ in searches for c in combos]
@@ -406,10 +408,17 @@ class JointTreeMpcPlanner:
         ]
 
     def _cycle(
-        self, observation: Observation, modes: list[HumanModes], max_scenarios: int
+        self,
+        observation: Observation,
+        modes: list[HumanModes],
+        max_scenarios: int,
+        real: JointTree | None = None,
     ) -> _Cycle:
+        """The cycle's tree of at most ``max_scenarios`` scenarios (``real``: already
+        built), its NLP, fixed HV trajectories, parameters and proof."""
         humans = observation.humans
-        real = JointTree.build(modes, self.n_steps, max_scenarios, tie_all=self.config.tie_all)
+        if real is None:
+            real = JointTree.build(modes, self.n_steps, max_scenarios, tie_all=self.config.tie_all)
         size = next(n for n in self.sizes if n >= real.n_columns)
         tree = real.padded(size)
         problem = self.problem(size)
@@ -1035,46 +1044,32 @@ def _roll_stream(
         input of each step) and speeds ``(N + 1, H)``.
     """
     h_n = len(humans)
-    # on Python floats (the models' fast path; the same IEEE arithmetic as NumPy's), the
-    # positions within each step filled in by one array expression at the end
-    xi = [_ABSENT_XI_M] * h_n
-    v = [0.0] * h_n
-    present = [False] * h_n
-    for i, observed in enumerate(seen):
-        if observed.state is not None:
-            xi[i], v[i], present[i] = observed.state.xi_m, observed.state.v_mps, True
-    drivers = [h.settings.driver.params() for h in humans]
-    before_now = before.tolist()
-    xi_steps, v_steps, u_steps = [list(xi)], [list(v)], []
-    for k in range(n_steps):
-        u = [0.0] * h_n
-        for i in range(h_n):
-            if not present[i]:
-                continue
-            j = ahead_of[i]
-            lead = (xi[j], v[j]) if j >= 0 and present[j] else None
-            policy = humans[i].policy_before if before_now[k][i] else policies[i]
-            u[i] = float(
-                policy_acceleration(policy, drivers[i], xi[i], v[i], 0.0, 0.0, dt_s, hv_ahead=lead)
-            )
-        for i in range(h_n):
-            if present[i]:
-                xi[i], v[i] = step(xi[i], v[i], u[i], dt_s)
-        u_steps.append(u)
-        xi_steps.append(list(xi))
-        v_steps.append(list(v))
-    xi_k = np.array(xi_steps[:-1])[:, None, :]  # (N, 1, H)
-    v_k = np.array(v_steps[:-1])[:, None, :]
-    u_k = np.array(u_steps)[:, None, :]
+    present = [observed.state is not None for observed in seen]
+    xi0 = [_ABSENT_XI_M if o.state is None else o.state.xi_m for o in seen]
+    v0 = [0.0 if o.state is None else o.state.v_mps for o in seen]
+    rolled = blind_rollout(
+        xi0,
+        v0,
+        present,
+        [h.settings.driver.params() for h in humans],
+        [h.policy_before for h in humans],
+        policies,
+        before[:n_steps],
+        ahead_of,
+        dt_s,
+    )
+    # the positions within each step by one array expression
+    xi_k = rolled.xi_m[:-1, None, :]  # (N, 1, H)
+    v_k = rolled.v_mps[:-1, None, :]
+    u_k = rolled.u_mps2[:, None, :]
     tau = (dt_s * np.arange(1, substeps + 1) / substeps)[None, :, None]  # (1, S, 1)
     inside = np.where(
         np.array(present)[None, None, :], xi_k + v_k * tau + 0.5 * u_k * tau * tau, _ABSENT_XI_M
     )
     xs = np.empty((n_steps * substeps + 1, h_n))
-    xs[0] = xi_steps[0]
+    xs[0] = rolled.xi_m[0]
     xs[1:] = inside.reshape(n_steps * substeps, h_n)
-    vs = np.array(v_steps)
-    return xs, vs
+    return xs, rolled.v_mps
 
 
 #: The first QP of a tree with active safety rows took up to 3.6 times as long as the

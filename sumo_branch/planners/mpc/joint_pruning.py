@@ -159,11 +159,23 @@ class GapProof:
             return xi_sub
         k0 = int(hits[0])
         out = xi_sub.copy()
+        # the braking on Python floats, its positions within the steps by one array
+        # expression (the same operations per element as step by step)
         xi_k, v_k = float(xi_steps[k0]), float(v_steps[k0])
-        for k in range(k0, n):
-            u = max(-hv.brake_limit_mps2, -v_k / dt)
-            out[k * m + 1 : (k + 1) * m + 1] = xi_k + v_k * self._taus + 0.5 * u * self._taus**2
-            xi_k, v_k = step(xi_k, v_k, u, dt)
+        xi, v, u = [], [], []
+        for _ in range(k0, n):
+            u_k = max(-hv.brake_limit_mps2, -v_k / dt)
+            xi.append(xi_k)
+            v.append(v_k)
+            u.append(u_k)
+            xi_k, v_k = step(xi_k, v_k, u_k, dt)
+        taus = self._taus[None, :]
+        inside = (
+            np.array(xi)[:, None]
+            + np.array(v)[:, None] * taus
+            + 0.5 * np.array(u)[:, None] * taus**2
+        )
+        out[k0 * m + 1 : n * m + 1] = inside.ravel()
         return out
 
 

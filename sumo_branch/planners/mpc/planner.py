@@ -105,6 +105,7 @@ from .problem import (
     tree_problem,
 )
 from .pruning import OrderRelaxations
+from .rollouts import prepare_blind_rollout
 from .solver import IPOPT, SQP, SQP_QUICK, STOPPED_STATUS, SolverSettings, set_wall_deadline
 from .tube import ObservedTubes
 
@@ -233,6 +234,8 @@ class TreeMpcPlanner:
         for problem in problems:
             for method in methods:
                 problem.solver(method)
+        if self.spec.has_human:  # the pruning's free HV (:class:`.pruning.OrderRelaxations`)
+            prepare_blind_rollout(1, self.spec.n_steps, self.spec.dt_s)
 
     # -- the interface ----------------------------------------------------------------
     def plan(self, observation: Observation) -> Plan:

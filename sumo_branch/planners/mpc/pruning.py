@@ -48,10 +48,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...kinds.safety import FREE_M
-from ...models.humans import HumanPolicy, PolicyKind, policy_acceleration
+from ...models.humans import HumanPolicy, PolicyKind
 from ...models.vehicle import step
 from .parameters import CycleParameters
 from .problem import AHEAD, NO_ORDER, SAFETY_MARGIN_M, Orders, ProblemSpec
+from .rollouts import blind_rollout
 
 #: Rounding allowance on top of the feasibility tolerance [m].
 _ROUNDING_M = 1e-9
@@ -252,7 +253,6 @@ class OrderRelaxations:
         spec = self.spec
         values = self._values
         assert spec.driver is not None
-        n, dt = spec.n_steps, spec.dt_s
         x0_h = np.asarray(values.x0_h, dtype=float).ravel()
         before = HumanPolicy("before", PolicyKind.TRACK, v_ref_mps=float(values.v_ref_before))
         v_ref = np.broadcast_to(np.asarray(values.v_ref_h, dtype=float), (spec.n_branches,))
@@ -260,14 +260,18 @@ class OrderRelaxations:
         kind = spec.policy_kinds[j]
         assert kind is not None
         after = HumanPolicy(spec.branches[j], kind, float(v_ref[j]), float(xi_stop[j]))
-        xi, v, u = np.empty(n + 1), np.empty(n + 1), np.empty(n)
-        xi_k, v_k = float(x0_h[0]), float(x0_h[1])  # Python floats: the models' fast path
-        xi[0], v[0] = xi_k, v_k
-        for k in range(n):
-            policy = before if self._hv_before[k, j] > 0.5 else after
-            u_k = float(policy_acceleration(policy, spec.driver, xi_k, v_k, 0.0, 0.0, dt))
-            xi_k, v_k = step(xi_k, v_k, u_k, dt)
-            u[k], xi[k + 1], v[k + 1] = u_k, xi_k, v_k
+        rolled = blind_rollout(
+            [float(x0_h[0])],
+            [float(x0_h[1])],
+            [True],
+            [spec.driver],
+            [before],
+            [after],
+            (self._hv_before[:, j] > 0.5)[:, None],
+            [-1],
+            spec.dt_s,
+        )
+        xi, v, u = rolled.xi_m[:, 0], rolled.v_mps[:, 0], rolled.u_mps2[:, 0]
         return _Profile(xi, v, u)
 
 
