@@ -121,10 +121,20 @@ def test_a_budget_that_never_runs_out_is_the_exhaustive_search(
         a, b = exhaustive.plan(obs), clocked.plan(obs)
         assert a.u0_mps2 == b.u0_mps2 and a.cost == b.cost
         assert a.info.get("orders") == b.info.get("orders")
-        assert [c["status"] for c in a.info["combinations"]] == [
-            c["status"] for c in b.info["combinations"]
+        # the same decision for every combination; a bound's value may differ (with a
+        # budget the dual ascent starts from last cycle's multipliers: a valid bound
+        # either way, tests/test_bound_warm_starts.py)
+        assert [_decision(c["status"]) for c in a.info["combinations"]] == [
+            _decision(c["status"]) for c in b.info["combinations"]
         ]
         assert "deadline_cut" not in a.info and b.info["deadline_cut"] is False
+
+
+def _decision(status: str) -> str:
+    """A combination's status without a bound's value (``bounded: <bound> >= <cost>``)."""
+    if status.startswith("bounded"):
+        return "bounded >= " + status.split(">=")[1].strip()
+    return status
 
 
 def test_with_a_plan_in_hand_the_rescues_wait_for_their_share(cases: dict[str, Case]) -> None:

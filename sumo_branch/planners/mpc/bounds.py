@@ -45,6 +45,7 @@ import numpy as np
 from ...models.decision import ct_stop
 from ...models.sym import sigmoid
 from ...tree import ScenarioTree
+from .numeric import NumericFunction
 from .parameters import CycleParameters
 from .problem import AHEAD, SAFETY_MARGIN_M, Orders, ProblemSpec
 from .pruning import FREE_M, OrderRelaxations
@@ -66,6 +67,48 @@ def prunes(bound: float, incumbent: float) -> bool:
     """The bound proves a combination no better than the incumbent's cost."""
     relative, absolute = BOUND_SLACK
     return bound > incumbent + relative * abs(incumbent) + absolute
+
+
+#: A hard row of the bounds: ``(branch, order, "low" / "high", prediction step)``.
+Label = tuple[int, str, str, int]
+
+
+class DualWarmStarts:
+    """Each combination's last dual multipliers, to start the next cycle's ascent from.
+
+    With a deadline the bounds of the merge's pre-decision cycles took 5-11 ms of every
+    cycle (up to ``DUAL_ITERATIONS`` FISTA iterations per contender, from zero), while
+    the combinations they bound change little from one cycle to the next. A row is known
+    by its label; a cycle ``s`` steps (``dt``) later starts row ``(j, o, side, k)`` from
+    the multiplier of ``(j, o, side, k + s)`` (0 for a row new to the combination). Any
+    ``lambda >= 0`` gives a valid bound, so a warm start changes how fast the bound rises,
+    never its soundness; a combination bounded last cycle with room to spare is bounded
+    again by its first evaluation, at no iteration.
+
+    Args:
+        dt_s: prediction step [s].
+    """
+
+    def __init__(self, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self._multipliers: dict[Any, tuple[float, dict[Label, float]]] = {}
+
+    def start(self, key: Any, t_s: float, labels: list[Label]) -> np.ndarray | None:
+        """The starting multipliers of ``labels`` at ``t_s`` [s] (``None``: no record)."""
+        record = self._multipliers.get(key)
+        if record is None:
+            return None
+        t_prev, by_label = record
+        shift = max(0, round((t_s - t_prev) / self.dt_s))
+        return np.array([by_label.get((j, o, side, k + shift), 0.0) for j, o, side, k in labels])
+
+    def keep(self, key: Any, t_s: float, labels: list[Label], multipliers: np.ndarray) -> None:
+        """Record the multipliers a bound at ``t_s`` [s] ended with."""
+        self._multipliers[key] = (t_s, dict(zip(labels, multipliers.tolist(), strict=True)))
+
+    def forget(self) -> None:
+        """Drop every record (a new episode)."""
+        self._multipliers.clear()
 
 
 @functools.lru_cache(maxsize=8)
@@ -139,11 +182,15 @@ class CombinationBounds:
         tree: ScenarioTree,
         values: CycleParameters,
         relaxations: OrderRelaxations,
+        warm: DualWarmStarts | None = None,
+        t_s: float = 0.0,
     ) -> None:
         self.spec = spec
         self.relaxations = relaxations
         self._tree = tree
         self._values = values
+        self._warm = warm
+        self._t_s = t_s
         self._cache: dict[Orders, tuple[float, bool]] = {}
         self._rows: dict[tuple[int, str], tuple[_Rows, _Rows | None]] = {}
 
@@ -281,7 +328,16 @@ class CombinationBounds:
 
     def _bound(self, orders: Orders, threshold: float | None) -> float:
         keys = list(enumerate(orders))
-        return min(case.bound(keys, self._branch_rows, threshold) for case in self._cases)
+        values = []
+        for number, case in enumerate(self._cases):
+            start = None
+            if self._warm is not None:
+                start = functools.partial(self._warm.start, (number, orders), self._t_s)
+            value, labels, multipliers = case.bound(keys, self._branch_rows, threshold, start)
+            if self._warm is not None and labels:
+                self._warm.keep((number, orders), self._t_s, labels, multipliers)
+            values.append(value)
+        return min(values)
 
     def _branch_rows(self, j: int, order: str) -> tuple[_Rows, _Rows | None]:
         """Branch ``j``'s hard rows ``A z >= b`` under ``order``, and its disjunction."""
@@ -293,8 +349,10 @@ class CombinationBounds:
             low, high = lower > -FREE_M, upper < FREE_M
             a = np.vstack([position[low], -position[high]])
             b = np.concatenate([lower[low] - self._x_free[low], self._x_free[high] - upper[high]])
+            labels = [(j, order, "low", int(k)) for k in np.nonzero(low)[0]]
+            labels += [(j, order, "high", int(k)) for k in np.nonzero(high)[0]]
             options = self._lead_options(j) if order == AHEAD else None
-            self._rows[key] = (_Rows(a, b), options)
+            self._rows[key] = (_Rows(a, b, labels), options)
         return self._rows[key]
 
     def _lead_options(self, j: int) -> _Rows | None:
@@ -337,11 +395,13 @@ class CombinationBounds:
 
 
 class _Rows:
-    """Rows ``A z >= b`` (for a disjunction: one option per row)."""
+    """Rows ``A z >= b`` (for a disjunction: one option per row); ``labels``: per row
+    ``(branch, order, "low" / "high", step)`` (hard rows, for warm starts)."""
 
-    def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
+    def __init__(self, a: np.ndarray, b: np.ndarray, labels: list[Label] | None = None) -> None:
         self.a = a
         self.b = b
+        self.labels = labels or []
         self.optional = False
 
 
@@ -357,6 +417,10 @@ class _Quadratic:
         g = gradient[self.active]
         self.z0 = -(self.inverse @ g)
         self._blocks: dict[tuple[int, str], tuple[Any, ...]] = {}
+        # ``A_p H^-1 A_q'`` per pair of (branch, order) blocks: the combinations of a
+        # cycle share their branches' blocks, so each pair is multiplied once per cycle
+        self._grams: dict[tuple[tuple[int, str], tuple[int, str]], np.ndarray] = {}
+        self._h_inv_ats: dict[tuple[int, str], np.ndarray] = {}
         self.v0 = float(0.5 * self.z0 @ (h @ self.z0) + g @ self.z0 + constant)
 
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
@@ -373,25 +437,43 @@ class _Quadratic:
         keys: list[tuple[int, str]],
         rows_of: Any,
         threshold: float | None,
-    ) -> float:
+        start: Any = None,
+    ) -> tuple[float, list[Label], np.ndarray]:
         """The dual bound of the branches' hard rows, raised by the strongest disjunction.
 
         Args:
             keys: ``(branch, order)`` of the combination.
             rows_of: ``(branch, order) -> (hard rows, disjunction or None)``.
             threshold: stop as soon as the bound exceeds this (``None``: run to the end).
+            start: ``labels -> multipliers >= 0 or None``, the ascent's starting point
+                (:class:`DualWarmStarts`; ``None``: from zero).
+
+        Returns:
+            ``(bound, the rows' labels, the last multipliers)``.
         """
         blocks = [self._block(key, rows_of) for key in keys]
         a = np.vstack([block[0] for block in blocks])
-        h_inv_at = np.hstack([block[1] for block in blocks])
-        b = np.concatenate([block[2] for block in blocks])
-        options = [block[3] for block in blocks if block[3] is not None]
+        b = np.concatenate([block[1] for block in blocks])
+        options = [block[2] for block in blocks if block[2] is not None]
+        labels = [label for block in blocks for label in block[3]]
         if not a.shape[0]:
-            return self.v0 + self._disjunctions(self.z0, options)
-        gram = _matmul(a, h_inv_at)
+            return self.v0 + self._disjunctions(self.z0, options), [], np.zeros(0)
         residual = b - a @ self.z0
         best = previous = -np.inf
-        for multipliers in _dual_ascent(gram, residual):
+        initial = None if start is None else start(labels)
+        if initial is not None:
+            # the warm start's bound without the Gram matrix (three matrix-vector
+            # products): a combination bounded last cycle with room to spare costs no more
+            initial = np.maximum(0.0, initial)
+            shift = self.inverse @ (a.T @ initial)  # H^-1 A' lambda
+            value = self.v0 + initial @ residual - 0.5 * (a @ shift) @ initial
+            best = previous = float(value + self._disjunctions(self.z0 + shift, options))
+            if threshold is not None and best > threshold:
+                return best, labels, initial
+        gram = np.vstack([np.hstack([self._gram(p, q, rows_of) for q in keys]) for p in keys])
+        h_inv_at = np.hstack([self._h_inv_at(key, rows_of) for key in keys])
+        multipliers = initial if initial is not None else np.zeros(0)
+        for multipliers in _dual_ascent(gram, residual, initial):
             value = self.v0 + multipliers @ residual - 0.5 * multipliers @ gram @ multipliers
             z = self.z0 + h_inv_at @ multipliers
             best = max(best, float(value + self._disjunctions(z, options)))
@@ -402,10 +484,24 @@ class _Quadratic:
                 if best - previous < STALL_FRACTION * (threshold - best):
                     break
             previous = best
-        return best
+        return best, labels, multipliers
+
+    def _gram(self, p: tuple[int, str], q: tuple[int, str], rows_of: Any) -> np.ndarray:
+        """The block ``A_p H^-1 A_q'`` of the Gram matrix (computed once per cycle)."""
+        key = (p, q)
+        if key not in self._grams:
+            a_p = self._block(p, rows_of)[0]
+            self._grams[key] = _matmul(a_p, self._h_inv_at(q, rows_of))
+        return self._grams[key]
+
+    def _h_inv_at(self, key: tuple[int, str], rows_of: Any) -> np.ndarray:
+        """``H^-1 A'`` of a branch's usable rows (computed once per cycle, when needed)."""
+        if key not in self._h_inv_ats:
+            self._h_inv_ats[key] = self._solve(self._block(key, rows_of)[0].T)
+        return self._h_inv_ats[key]
 
     def _block(self, key: tuple[int, str], rows_of: Any) -> tuple[Any, ...]:
-        """A branch's usable rows on the costed inputs, ``H^-1 A'``, ``b``, its options."""
+        """A branch's usable rows on the costed inputs, ``b``, its options, the labels."""
         if key not in self._blocks:
             rows, disjunction = rows_of(*key)
             keep = self._usable(rows.a)
@@ -416,7 +512,8 @@ class _Quadratic:
                     a_l = disjunction.a[:, self.active]
                     curvature = np.einsum("ij,ji->i", a_l, self._solve(a_l.T))
                     option = (a_l, disjunction.b, curvature)
-            self._blocks[key] = (a, self._solve(a.T), rows.b[keep], option)
+            labels = [label for label, kept in zip(rows.labels, keep, strict=True) if kept]
+            self._blocks[key] = (a, rows.b[keep], option, labels)
         return self._blocks[key]
 
     @staticmethod
@@ -443,7 +540,8 @@ def _symmetric_inverse(h: np.ndarray) -> np.ndarray:
     key = (h.shape, np.ascontiguousarray(h).tobytes())
     inverse = _INVERSES.get(key)
     if inverse is None:
-        inverse = np.asarray(ca.solve(ca.DM(h), ca.DM.eye(h.shape[0]), "lapackqr"), dtype=float)
+        n = h.shape[0]
+        inverse = _inverse_function(n)(h)[0].reshape((n, n), order="F")
         inverse = 0.5 * (inverse + inverse.T)
         inverse.flags.writeable = False
         if len(_INVERSES) >= _INVERSES_MAX:
@@ -452,14 +550,28 @@ def _symmetric_inverse(h: np.ndarray) -> np.ndarray:
     return inverse
 
 
-def _dual_ascent(gram: np.ndarray, residual: np.ndarray) -> Iterator[np.ndarray]:
+@functools.cache
+def _inverse_function(n: int) -> NumericFunction:
+    """``H -> H^-1`` for ``n x n`` matrices (LAPACK QR) on raw buffers: the same numbers
+    as ``ca.solve(ca.DM(H), I, "lapackqr")`` without converting ``H`` to a ``DM`` and
+    back (1.2 of that call's 1.7 ms at ``n = 100``); built in ~1 ms per size."""
+    matrix = ca.MX.sym("H", n, n)
+    return NumericFunction(
+        ca.Function("bound_inverse", [matrix], [ca.solve(matrix, ca.MX.eye(n), "lapackqr")])
+    )
+
+
+def _dual_ascent(
+    gram: np.ndarray, residual: np.ndarray, initial: np.ndarray | None = None
+) -> Iterator[np.ndarray]:
     """Iterates towards ``argmax_{lambda >= 0} lambda'r - lambda'G lambda / 2`` (FISTA).
 
-    Yields every ``CHECK_EVERY``-th iterate and the last one. Every iterate is feasible
-    (``>= 0``), so its dual value is a valid bound however far from the maximum it is.
+    Yields every ``CHECK_EVERY``-th iterate and the last one, starting from ``initial``
+    (``>= 0``; ``None``: zero). Every iterate is feasible (``>= 0``), so its dual value is
+    a valid bound however far from the maximum it is.
     """
     lipschitz = float(np.max(np.sum(np.abs(gram), axis=1)))
-    lam = np.zeros_like(residual)
+    lam = np.zeros_like(residual) if initial is None else np.maximum(0.0, initial)
     if lipschitz <= 0.0:
         yield lam
         return

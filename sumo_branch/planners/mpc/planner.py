@@ -80,7 +80,7 @@ from ...tree import (
     steps_left,
 )
 from ..base import BranchPlan, Observation, Plan, Trajectory
-from .bounds import CombinationBounds
+from .bounds import CombinationBounds, DualWarmStarts
 from .cycle import NOT_SOLVED, CombinationRecord, Cycle, Solved, SolverRoute
 from .deadline import (
     CUT,
@@ -212,6 +212,8 @@ class TreeMpcPlanner:
         self._solve_time_ms: dict[tuple[str, bool], float] = {}
         # with a budget: (orders, plain shift, duals) of the second starts still to run
         self._plain_pending: list[tuple[Orders, np.ndarray, Any]] = []
+        # with a budget: the bounds' dual multipliers of last cycle (warm starts)
+        self._bound_duals = DualWarmStarts(self.dt_s)
         #: The tree and parameter values of the last cycle (for analysis and benchmarks).
         self.last_cycle: Cycle | None = None
         self._build()
@@ -406,7 +408,12 @@ class TreeMpcPlanner:
             self._warm.pop(orders, None)
             self._stopped.pop(orders, None)
         contenders = self._drop_equivalent(contenders, cycle, relaxations, entries)
-        bound = CombinationBounds(self.spec, cycle.tree, cycle.values, relaxations)
+        # with a budget the dual ascents start from last cycle's multipliers (at ``inf``
+        # from zero, as ever: the exhaustive search's bounds stay bit for bit)
+        warm = self._bound_duals if self._budget.finite else None
+        bound = CombinationBounds(
+            self.spec, cycle.tree, cycle.values, relaxations, warm, observation.t_s
+        )
         queue = list(contenders)
         if self._best_orders in queue:
             queue.remove(self._best_orders)
