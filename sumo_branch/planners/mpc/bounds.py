@@ -106,10 +106,6 @@ class DualWarmStarts:
         """Record the multipliers a bound at ``t_s`` [s] ended with."""
         self._multipliers[key] = (t_s, dict(zip(labels, multipliers.tolist(), strict=True)))
 
-    def forget(self) -> None:
-        """Drop every record (a new episode)."""
-        self._multipliers.clear()
-
 
 @functools.lru_cache(maxsize=8)
 def _branch_maps(n: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
