@@ -39,7 +39,7 @@ from ...kinds.safety import AHEAD, BEHIND
 from ...models.vehicle import step
 from .joint_problem import JointSpec
 from .problem import SAFETY_MARGIN_M
-from .pruning import av_profile
+from .pruning import Profile, av_profile
 
 #: Rounding allowance on top of the feasibility tolerance [m] (as :mod:`.pruning`).
 _ROUNDING_M = 1e-9
@@ -159,23 +159,17 @@ class GapProof:
             return xi_sub
         k0 = int(hits[0])
         out = xi_sub.copy()
-        # the braking on Python floats, its positions within the steps by one array
-        # expression (the same operations per element as step by step)
+        # the braking on Python floats, its positions within the steps by the one
+        # profile helper (the same operations per element as step by step)
         xi_k, v_k = float(xi_steps[k0]), float(v_steps[k0])
-        xi, v, u = [], [], []
+        xi, v, u = [xi_k], [v_k], []
         for _ in range(k0, n):
-            u_k = max(-hv.brake_limit_mps2, -v_k / dt)
+            u.append(max(-hv.brake_limit_mps2, -v_k / dt))
+            xi_k, v_k = step(xi_k, v_k, u[-1], dt)
             xi.append(xi_k)
             v.append(v_k)
-            u.append(u_k)
-            xi_k, v_k = step(xi_k, v_k, u_k, dt)
-        taus = self._taus[None, :]
-        inside = (
-            np.array(xi)[:, None]
-            + np.array(v)[:, None] * taus
-            + 0.5 * np.array(u)[:, None] * taus**2
-        )
-        out[k0 * m + 1 : n * m + 1] = inside.ravel()
+        braking = Profile(np.array(xi), np.array(v), np.array(u))
+        out[k0 * m + 1 : n * m + 1] = braking.positions(self._taus).ravel()
         return out
 
 

@@ -124,7 +124,7 @@ class OrderRelaxations:
         )
         self._values = values
         self._cache: dict[tuple[int, str], Relaxation] = {}
-        self._free: dict[int, _Profile] = {}
+        self._free: dict[int, Profile] = {}
 
     def get(self, branch: int, order: str) -> Relaxation:
         """The relaxation of ``branch`` under ``order`` (computed once per cycle)."""
@@ -231,7 +231,7 @@ class OrderRelaxations:
         hits = np.nonzero(self.greedy.xi[: n + 1] >= self.free_human(j).xi[: n + 1])[0]
         return int(hits[0]) if hits.size else None
 
-    def _human_bound(self, j: int, order: str) -> _Profile:
+    def _human_bound(self, j: int, order: str) -> Profile:
         """The HV trajectory the bounds use: the free one, or a lower bound if it reacts."""
         free = self.free_human(j)
         if not self.reacts(j, order):
@@ -243,13 +243,13 @@ class OrderRelaxations:
             return free
         return _braking_from(self.spec, free, int(hits[0]))
 
-    def free_human(self, j: int) -> _Profile:
+    def free_human(self, j: int) -> Profile:
         """The HV of branch ``j`` blind to the AV: ``pi_before`` where masked, else ``pi^j``."""
         if j not in self._free:
             self._free[j] = self._roll_human(j)
         return self._free[j]
 
-    def _roll_human(self, j: int) -> _Profile:
+    def _roll_human(self, j: int) -> Profile:
         spec = self.spec
         values = self._values
         assert spec.driver is not None
@@ -272,11 +272,11 @@ class OrderRelaxations:
             spec.dt_s,
         )
         xi, v, u = rolled.xi_m[:, 0], rolled.v_mps[:, 0], rolled.u_mps2[:, 0]
-        return _Profile(xi, v, u)
+        return Profile(xi, v, u)
 
 
 @dataclass(frozen=True)
-class _Profile:
+class Profile:
     """A rolled-out trajectory: states ``(N + 1,)`` and inputs ``(N,)``."""
 
     xi: np.ndarray
@@ -294,7 +294,7 @@ class _Profile:
         return self.xi[:n, None] + self.v[:n, None] * taus + 0.5 * self.u[:, None] * taus**2
 
 
-def av_profile(spec: ProblemSpec, xi0: float, v0: float, accelerate: bool) -> _Profile:
+def av_profile(spec: ProblemSpec, xi0: float, v0: float, accelerate: bool) -> Profile:
     """The greedy (``accelerate``) or braking AV profile within the NLP's bounds."""
     n, dt = spec.n_steps, spec.dt_s
     a_max, b_max, v_max = spec.accel_max_mps2, spec.brake_max_mps2, spec.v_max_mps
@@ -306,10 +306,10 @@ def av_profile(spec: ProblemSpec, xi0: float, v0: float, accelerate: bool) -> _P
         u.append(u_k)
         xi.append(xi_next)
         v.append(v_next)
-    return _Profile(np.array(xi), np.array(v), np.array(u))
+    return Profile(np.array(xi), np.array(v), np.array(u))
 
 
-def _braking_from(spec: ProblemSpec, free: _Profile, k0: int) -> _Profile:
+def _braking_from(spec: ProblemSpec, free: Profile, k0: int) -> Profile:
     """``free`` up to step ``k0``, then braking at the HV's courtesy limit (no reversing)."""
     assert spec.driver is not None
     n, dt = spec.n_steps, spec.dt_s
@@ -317,7 +317,7 @@ def _braking_from(spec: ProblemSpec, free: _Profile, k0: int) -> _Profile:
     for k in range(k0, n):
         u[k] = max(-spec.driver.brake_limit_mps2, -v[k] / dt)
         xi[k + 1], v[k + 1] = step(xi[k], v[k], u[k], dt)
-    return _Profile(xi, v, u)
+    return Profile(xi, v, u)
 
 
 def _position_bounds(
