@@ -24,9 +24,11 @@ def test_a_row_starts_from_its_multiplier_one_step_later() -> None:
 
 
 def _cycles(warm: bool, monkeypatch: pytest.MonkeyPatch, n_cycles: int):
-    """Plan a recorded merge case at 100 ms; the plans and the FISTA iterations run."""
+    """Plan a recorded merge case with a budget that never runs out (warm starts on, no
+    cycle cut, so the same combinations are bounded on any host); the plans and the
+    FISTA iterations run."""
     case = next(c for c in load_cases() if c.name == "merge_keep_study")
-    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": 100.0})
+    scenario = case.load_scenario().with_overrides(**{"planner.deadline_ms": 1e9})
     planner = TreeMpcPlanner(scenario, CONFIGS["branch"])
     if not warm:
         monkeypatch.setattr(planner._bound_duals, "start", lambda *args: None)
