@@ -159,6 +159,9 @@ class JointTreeMpcPlanner:
         self._last_plan: Plan | None = None
         self._last_solved: Plan | None = None  # the last plan that is not a fallback
         self._last_options: dict[tuple[str, ...], Option] = {}
+        # this cycle's AV inputs ``(N,)`` of the most probable scenario's tree alone, per
+        # option it solved (with a deadline: the reduced search runs first)
+        self._reduced_inputs: dict[Option, np.ndarray] = {}
         # per HV: the crossing probabilities frozen at its branching, and whose they are
         self._frozen: dict[int, tuple[str, np.ndarray]] = {}
         self._solve_ms: dict[int, float] = {}
@@ -260,6 +263,7 @@ class JointTreeMpcPlanner:
     # -- one cycle ----------------------------------------------------------------------
     def _plan(self, observation: Observation, start: float, budget: Budget) -> Plan:
         self._rolled = {}  # this cycle's stream rollouts (_fixed_trajectories)
+        self._reduced_inputs = {}
         self._searched_at = None
         modes = self._all_modes(observation)
         whole_tree = JointTree.build(
@@ -758,7 +762,7 @@ class JointTreeMpcPlanner:
     ) -> _Solved:
         problem = cycle.problem
         p = problem.pack({**cycle.base, **self._option_values(cycle, options)})
-        x0 = self._guess(cycle, p, best, t_s)
+        x0 = self._guess(cycle, p, best, t_s, options)
         result = problem.solve(p, x0, method)
         size = cycle.tree.n_columns
         step_ms = result.longest_step_ms
@@ -771,19 +775,42 @@ class JointTreeMpcPlanner:
         if method == SQP and cycle.tree.n_columns > 1:
             self._solve_ms[cycle.tree.n_columns] = result.solve_ms
         prediction = problem.predict(result.x, p) if result.success else None
+        if prediction is not None and size == 1:
+            self._reduced_inputs[options[0]] = np.asarray(prediction.u)[:, 0].copy()
         solved = _Solved(options, result, prediction, p)  # type: ignore[arg-type]
         if result.success and result.f < self._incumbent_cost - 1e-9:
             self._incumbent_options, self._incumbent_cost = options, float(result.f)
         return solved
 
-    def _guess(self, cycle: _Cycle, p: np.ndarray, best: _Solved | None, t_s: float) -> Any:
-        """The incumbent's solution, else the last solved plan shifted: each scenario starts
-        from the inputs of the branch with its modes (else the first branch), held at
-        the last input past the old horizon."""
+    def _guess(
+        self,
+        cycle: _Cycle,
+        p: np.ndarray,
+        best: _Solved | None,
+        t_s: float,
+        options: tuple[Option, ...] = (),
+    ) -> Any:
+        """A primal guess for ``options`` on the cycle's tree.
+
+        One option for every scenario of a larger tree that the most probable scenario's
+        tree alone solved this cycle (with a deadline; :meth:`_plan`): that solution in
+        every scenario. Else the incumbent's solution, else the last solved plan shifted:
+        each scenario starts from the inputs of the branch with its modes (else the
+        first branch), held at the last input past the old horizon.
+
+        (From the incumbent, a gap far from the incumbent's needed more SQP steps than a
+        cycle leaves: in ``merge_stream`` with 3 HVs at an 80 ms deadline the whole tree's
+        gap 2 was stopped after 3-4 steps every cycle from 3.8 s on, while the one-scenario
+        tree solved it, and the AV waited behind the stream's tail for 20 s.)
+        """
         problem = cycle.problem
+        tree = cycle.tree
+        if tree.n_columns > 1 and options and all(o == options[0] for o in options):
+            reduced = self._reduced_inputs.get(options[0])
+            if reduced is not None:
+                return problem.rollout(np.repeat(reduced[:, None], tree.n_columns, axis=1), p)
         if best is not None:
             return best.result.x
-        tree = cycle.tree
         w = np.zeros((self.n_steps, tree.n_columns))
         previous = self._last_solved
         if previous is not None and previous.branches:
