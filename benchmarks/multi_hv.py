@@ -10,6 +10,10 @@ state: a seed re-draws only the HVs' decisions. Two runs per N and seed:
   ``--inf-until`` seconds (the cycles before the HVs decide, the hardest): the cycle
   times and the number of NLP solves per cycle, i.e. what the search costs as N grows.
 
+``--deadlines 70 100 130`` adds, per N and seed, the whole episode at each of those
+deadlines [ms] (closed-loop cost, cut cycles, fallbacks): what a slower or a faster host
+would do with the default 100 ms, since the cuts follow the host's speed.
+
 With N = 1 the one-HV planner runs (its exact search with bounds). A calibration time
 (one fixed Ipopt solve, :func:`benchmarks.bench.calibrate`) is recorded
 so that runs on different hosts compare by ratio. Run it with nothing else on the
@@ -64,8 +68,31 @@ def _times(plans: list[Any]) -> dict[str, float]:
     }
 
 
-def measure(n_humans: int, seed: int, inf_until_s: float) -> dict[str, Any]:
-    """The two runs of one N and seed (see the module docstring)."""
+def sweep(n_humans: int, seed: int, deadlines_ms: list[float]) -> list[dict[str, Any]]:
+    """The whole episode of one N and seed at each deadline [ms]."""
+    runs = []
+    for deadline_ms in deadlines_ms:
+        scenario = stream(n_humans, deadline_ms)
+        planner = make_planner("branch", scenario)
+        result = run_episode(scenario, planner, seed=seed, record_plans=False)
+        runs.append(
+            {
+                "deadline_ms": deadline_ms,
+                "cost": result.summary["closed_loop_cost"],
+                "collision": result.summary["collision"],
+                "fallbacks": result.summary["fallbacks"],
+                "deadline_cuts": sum(1 for _, p in result.plans if p.info.get("deadline_cut")),
+                "cycles": len(result.plans),
+            }
+        )
+    return runs
+
+
+def measure(
+    n_humans: int, seed: int, inf_until_s: float, deadlines_ms: list[float] | None = None
+) -> dict[str, Any]:
+    """The two runs of one N and seed (see the module docstring), and the deadline
+    sweep when ``deadlines_ms`` are given."""
     row: dict[str, Any] = {"n_humans": n_humans, "seed": seed}
     scenario = stream(n_humans, 100.0)
     planner = make_planner("branch", scenario)
@@ -93,6 +120,8 @@ def measure(n_humans: int, seed: int, inf_until_s: float) -> dict[str, Any]:
         "solves_median": float(np.median(solves)),
         **_times(result.plans),
     }
+    if deadlines_ms:
+        row["sweep"] = sweep(n_humans, seed, deadlines_ms)
     return row
 
 
@@ -123,6 +152,24 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"{np.median([x['median_ms'] for x in i]):.0f} / {max(x['max_ms'] for x in i):.0f}, "
             f"{np.median([x['solves_median'] for x in i]):.0f} |"
         )
+    swept = [r for r in rows if r.get("sweep")]
+    if swept:
+        deadlines = [run["deadline_ms"] for run in swept[0]["sweep"]]
+        lines += [
+            "",
+            "| HVs | seed | "
+            + " | ".join(f"cost at {d:g} ms (cut cycles)" for d in deadlines)
+            + " | collisions | fallbacks |",
+            "|---|---|" + "---|" * len(deadlines) + "---|---|",
+        ]
+        for r in swept:
+            runs = r["sweep"]
+            cells = " | ".join(f"{run['cost']:.1f} ({run['deadline_cuts']})" for run in runs)
+            lines.append(
+                f"| {r['n_humans']} | {r['seed']} | {cells} | "
+                f"{sum(run['collision'] for run in runs)} | "
+                f"{sum(run['fallbacks'] for run in runs)} |"
+            )
     return "\n".join(lines)
 
 
@@ -131,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--humans", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--inf-until", type=float, default=2.0, help="[s] of the inf run")
+    parser.add_argument(
+        "--deadlines", type=float, nargs="*", default=[], help="[ms] of the deadline sweep"
+    )
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--markdown", action="store_true")
     args = parser.parse_args(argv)
@@ -139,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for n in args.humans:
         for seed in range(args.seeds):
-            rows.append(measure(n, seed, args.inf_until))
+            rows.append(measure(n, seed, args.inf_until, args.deadlines))
             print(json.dumps(rows[-1]), flush=True)
     document = {
         "calibration_ms": calibration,
