@@ -65,9 +65,26 @@ def test_a_gap_for_every_scenario_starts_from_the_one_scenario_trees_solution(
             expected = cycle.problem.rollout(np.repeat(u[:, None], n_columns, axis=1), p)
             np.testing.assert_array_equal(x0, np.asarray(expected).ravel())
             checked += 1
-    print("checked", checked)
     assert checked >= 2
 
-    exhaustive, observations = _planner(math.inf)
-    plan = exhaustive.plan(observations[0])
-    assert not plan.fallback and not exhaustive._reduced_inputs
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize(("deadline_ms", "searched"), [(math.inf, "whole"), (1e9, "one, whole")])
+def test_only_a_budget_searches_the_most_probable_scenarios_tree_first(
+    monkeypatch: pytest.MonkeyPatch, deadline_ms: float, searched: str
+) -> None:
+    """Without a budget the whole tree alone is searched (the exhaustive search, whose
+    guesses the one-scenario solutions never reach); with one, that tree first."""
+    planner, observations = _planner(deadline_ms)
+    sizes: list[int] = []
+
+    def search(cycle, budget, t_s, quick=False):  # type: ignore[no-untyped-def]
+        sizes.append(cycle.tree.n_columns)
+        return None, [], False
+
+    monkeypatch.setattr(planner, "_search", search)
+    planner.plan(observations[0])
+    whole = max(sizes)
+    assert whole > 1
+    assert ", ".join("one" if n == 1 else "whole" for n in sizes) == searched
