@@ -68,24 +68,28 @@ def _times(plans: list[Any]) -> dict[str, float]:
     }
 
 
+def _at_deadline(n_humans: int, seed: int, deadline_ms: float) -> tuple[Any, dict[str, Any]]:
+    """The whole episode of one N and seed at a deadline [ms]: its result, and its
+    closed-loop cost, collisions, fallbacks, cut cycles and cycles."""
+    scenario = stream(n_humans, deadline_ms)
+    planner = make_planner("branch", scenario)
+    result = run_episode(scenario, planner, seed=seed, record_plans=False)
+    summary = result.summary
+    return result, {
+        "cost": summary["closed_loop_cost"],
+        "collision": summary["collision"],
+        "fallbacks": summary["fallbacks"],
+        "deadline_cuts": sum(1 for _, p in result.plans if p.info.get("deadline_cut")),
+        "cycles": len(result.plans),
+    }
+
+
 def sweep(n_humans: int, seed: int, deadlines_ms: list[float]) -> list[dict[str, Any]]:
     """The whole episode of one N and seed at each deadline [ms]."""
-    runs = []
-    for deadline_ms in deadlines_ms:
-        scenario = stream(n_humans, deadline_ms)
-        planner = make_planner("branch", scenario)
-        result = run_episode(scenario, planner, seed=seed, record_plans=False)
-        runs.append(
-            {
-                "deadline_ms": deadline_ms,
-                "cost": result.summary["closed_loop_cost"],
-                "collision": result.summary["collision"],
-                "fallbacks": result.summary["fallbacks"],
-                "deadline_cuts": sum(1 for _, p in result.plans if p.info.get("deadline_cut")),
-                "cycles": len(result.plans),
-            }
-        )
-    return runs
+    return [
+        {"deadline_ms": deadline_ms, **_at_deadline(n_humans, seed, deadline_ms)[1]}
+        for deadline_ms in deadlines_ms
+    ]
 
 
 def measure(
@@ -94,16 +98,9 @@ def measure(
     """The two runs of one N and seed (see the module docstring), and the deadline
     sweep when ``deadlines_ms`` are given."""
     row: dict[str, Any] = {"n_humans": n_humans, "seed": seed}
-    scenario = stream(n_humans, 100.0)
-    planner = make_planner("branch", scenario)
-    result = run_episode(scenario, planner, seed=seed, record_plans=False)
-    summary = result.summary
+    result, outcome = _at_deadline(n_humans, seed, 100.0)
     row["deadline"] = {
-        "cost": summary["closed_loop_cost"],
-        "collision": summary["collision"],
-        "fallbacks": summary["fallbacks"],
-        "deadline_cuts": sum(1 for _, p in result.plans if p.info.get("deadline_cut")),
-        "cycles": len(result.plans),
+        **outcome,
         "over_deadline": sum(1 for _, p in result.plans if p.solve_ms > 100.0),
         **_times(result.plans),
     }
