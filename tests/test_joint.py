@@ -140,15 +140,13 @@ CREEP = pytest.mark.xfail(
 
 @pytest.mark.sumo
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "planner_name",
-    ["branch", "robust", "contingency", "prescient", "idm"],
-)
+@pytest.mark.parametrize("planner_name", ["idm"])
 @pytest.mark.parametrize("name", ["merge_stream", "intersection_two_way"])
 def test_random_multi_hv_episodes_are_collision_free(
     request: pytest.FixtureRequest, name: str, planner_name: str
 ) -> None:
-    """Random initial states, gaps and decisions per seed, at the default deadline."""
+    """Random initial states, gaps, driver parameters and decisions per seed, IDM (every
+    MPC planner over 50 seeds: ``tests/test_multi_hv_safety.py``)."""
     if (name, planner_name) == ("intersection_two_way", "idm"):
         request.applymarker(CREEP)
     base = load_scenario(name, **{"planner.name": planner_name})
