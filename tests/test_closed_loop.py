@@ -1,5 +1,8 @@
 """Closed loop in SUMO with every MPC planner and scenario over randomised episodes (slow;
-run by CI).
+run by CI): the paper's scenarios and the networks nobody here wrote with one HV, and the
+multi-HV scenarios (at the end of this file). One file, so that one pytest-xdist worker
+runs the two process pools one after the other: at most three busy processes on two
+cores, as a study beside the rest of the suite.
 
 Each seed draws its own initial state from the scenario's ``[initial]`` ranges
 (``Scenario.with_random_initial``: both vehicles' departure positions and speeds, the
@@ -148,3 +151,125 @@ def test_every_planner_is_safe_on_networks_nobody_here_wrote(
         assert s["unhandled_failures"] == 0, label
         assert s["fallbacks"] == 0, (label, s["fallbacks"], s["solver_failures"])  # as above
         assert s["planning_cycles"] == 100, label  # the route outlasts the 20 s episode
+
+
+# -- several HVs (issue 13) ---------------------------------------------------------
+#
+# Safety with several HVs in SUMO (issue 13; slow, run by CI): every MPC planner on every
+# shipped multi-HV scenario over randomised episodes, at the default deadline — 20 per
+# planner and scenario in CI (160 episodes, about 3.5 min on 2 cores alone), 50 with
+# ``SUMO_BRANCH_MULTI_HV_SEEDS=50`` (400 episodes, 9 min alone on 2026-12-24: all safe).
+#
+# Each seed draws its own initial state from the scenario's ``[initial]`` ranges
+# (``Scenario.with_random_initial``: the AV's and every HV's departure position and speed —
+# so the gaps of the stream — and every HV's driver parameters, its reference speed before
+# ``s_br`` and its branching point) and its own decisions. The episodes run in two worker
+# processes (one libsumo each), as a study's would.
+#
+# Every episode must be collision-free (our gap checks, AV–HV and HV–HV, and SUMO's own
+# list), have no unhandled solver failure (a failed cycle is handled by the safe fallback)
+# and at most a few fallbacks (as ``tests/test_joint.py``'s three-seed runs, which keep IDM).
+# More seeds: ``studies/safety_merge_stream.toml``, ``studies/safety_intersection_two_way.toml``.
+
+MULTI_HV_SCENARIOS = ("merge_stream", "intersection_two_way")
+#: Seeds per planner and scenario. 50 (the issue's count) take 9 min on this host's two
+#: cores alone, ~2.4 s of CPU per episode (the pre-decision cycles use their whole
+#: budget): more than the suite's 15-minute budget leaves; the studies run 50.
+MULTI_HV_SEEDS = int(os.environ.get("SUMO_BRANCH_MULTI_HV_SEEDS", "20"))
+#: Fallbacks allowed per episode (a cycle no combination solved in its budget: the AV
+#: follows the last solved plan or brakes; tests/test_joint.py's rule).
+MAX_FALLBACKS = 5
+
+
+def _multi_hv_episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]:
+    """Run randomised episodes in one worker process; a summary per episode."""
+    from sumo_branch.cosim import run_episode
+    from sumo_branch.planners import make_planner
+    from sumo_branch.scenario import load_scenario
+
+    base = load_scenario(scenario_name, **{"planner.name": planner_name})
+    summaries = []
+    for seed in seeds:
+        initial = base.random_initial(seed)
+        scenario = base.with_overrides(**initial)
+        planner = make_planner(planner_name, scenario)  # NLPs are shared per process
+        result = run_episode(scenario, planner, seed=seed)
+        first = result.records.iloc[0]
+        summaries.append(
+            {
+                **result.summary,
+                "initial": initial,
+                "unhandled_failures": sum(
+                    1 for _, p in result.plans if p.status != "ok" and not p.fallback
+                ),
+                "first_ego_s_m": float(first["ego_s_m"]),
+                "first_speeds_mps": [
+                    float(first[f"{vehicle}_v_mps"]) for vehicle in result.summary["roles"]
+                ],
+                "roles": list(result.summary["roles"]),
+            }
+        )
+    return summaries
+
+
+@pytest.fixture(scope="module")
+def multi_hv() -> dict[tuple[str, str], list[dict]]:
+    jobs = [(s, p) for s in MULTI_HV_SCENARIOS for p in PLANNERS]
+    with ProcessPoolExecutor(
+        max_workers=min(2, os.cpu_count() or 1), mp_context=get_context("spawn")
+    ) as pool:
+        seeds = range(MULTI_HV_SEEDS)
+        futures = {job: pool.submit(_multi_hv_episodes, *job, seeds) for job in jobs}
+        return {job: future.result() for job, future in futures.items()}
+
+
+@pytest.mark.parametrize("scenario_name", MULTI_HV_SCENARIOS)
+def test_every_seed_draws_its_own_gaps_and_driver_parameters(
+    multi_hv: dict[tuple[str, str], list[dict]], scenario_name: str
+) -> None:
+    """The draws differ from seed to seed, are the same for every planner (paired), cover
+    every HV's departure and driver parameters, and are what SUMO started from."""
+    from sumo_branch.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    ranges = scenario.settings.initial
+    for i in range(len(scenario.humans)):
+        for field in ("depart_pos_m", "depart_speed_mps", "v_ref_before_mps", "s_br_m"):
+            assert f"humans.{i}.{field}" in ranges, (scenario_name, i, field)
+    per_planner = [multi_hv[(scenario_name, p)] for p in PLANNERS]
+    draws = [tuple(sorted(s["initial"].items())) for s in per_planner[0]]
+    assert len(set(draws)) == MULTI_HV_SEEDS, f"{scenario_name}: repeated initial states"
+    for summaries in per_planner:
+        assert [tuple(sorted(s["initial"].items())) for s in summaries] == draws
+        for s in summaries:
+            for key, value in s["initial"].items():
+                low, high = ranges[key]
+                assert low <= value <= high, (key, value)
+            # SUMO inserted the AV at the drawn position (1e-6 m: the draw's rounding) and
+            # every vehicle at its drawn speed (ego first, then the HVs in file order)
+            assert s["first_ego_s_m"] == pytest.approx(s["initial"]["ego.depart_pos_m"], abs=1e-6)
+            drawn = [s["initial"]["ego.depart_speed_mps"]] + [
+                s["initial"][f"humans.{i}.depart_speed_mps"] for i in range(len(scenario.humans))
+            ]
+            assert s["roles"][0] == "ego"
+            assert s["first_speeds_mps"] == pytest.approx(drawn), s["seed"]
+
+
+@pytest.mark.parametrize("scenario_name", MULTI_HV_SCENARIOS)
+@pytest.mark.parametrize("planner_name", PLANNERS)
+def test_every_mpc_planner_is_safe_among_several_hvs(
+    multi_hv: dict[tuple[str, str], list[dict]], scenario_name: str, planner_name: str
+) -> None:
+    summaries = multi_hv[(scenario_name, planner_name)]
+    assert len(summaries) == MULTI_HV_SEEDS
+    for s in summaries:
+        label = f"{scenario_name}/{planner_name}/seed {s['seed']} {s['initial']}"
+        assert not s["collision"], (label, s["min_gap_m"], s["sumo_collisions"])
+        assert not s["sumo_collisions"], label
+        assert s["min_gap_m"] is None or s["min_gap_m"] > 0.0, (label, s["min_gap_m"])
+        assert s["min_hv_gap_m"] is None or s["min_hv_gap_m"] > 0.0, (label, s["min_hv_gap_m"])
+        assert s["unhandled_failures"] == 0, label
+        assert s["fallbacks"] <= MAX_FALLBACKS, (label, s["fallbacks"], s["solver_failures"])
+    if MULTI_HV_SEEDS >= 20:  # not one joint decision for every seed (3 or 2 deciding HVs)
+        decisions = {tuple(sorted(s["hv_decisions"].items())) for s in summaries}
+        assert len(decisions) > 1, f"{scenario_name}: all {MULTI_HV_SEEDS} seeds drew {decisions}"

@@ -368,13 +368,16 @@ def test_the_joint_planner_plans_for_its_slowest_step_decayed_per_cycle() -> Non
 
 
 @pytest.mark.sumo
-@pytest.mark.parametrize("deadline_ms", [100.0, math.inf])
+@pytest.mark.parametrize("deadline_ms", [1e9, math.inf])
 def test_the_garbage_collector_waits_for_the_cycles_end(
     monkeypatch: pytest.MonkeyPatch, cases: dict[str, Case], deadline_ms: float
 ) -> None:
     """With a deadline no cyclic garbage collection runs inside a cycle (a full one took
     36-50 ms in a study's worker): the collector is off during every solve of both tree
-    planners and on again after ``plan()``; without a deadline it is left alone."""
+    planners and on again after ``plan()``; without a deadline it is left alone. The
+    deadline is finite but never reached (1e9 ms), so that the cycle solves something on
+    any host: at 100 ms, on a loaded machine, the first cycle of a fresh planner once
+    solved nothing (CI on 2026-12-24, three busy processes beside it)."""
     import gc
 
     from sumo_branch.planners.mpc import joint_problem, problem

@@ -127,37 +127,51 @@ def test_a_stream_plan_shares_its_first_input_and_keeps_each_gap(stream_plan) ->
             assert np.all(human.trajectory.xi_m <= limit + 1e-3), (branch.policy, human.vehicle_id)
 
 
-CREEP = pytest.mark.xfail(
-    strict=True,
-    reason="known model deficiency (noticed with two HVs, left alone: changing it changes "
-    "every one-HV stop episode): the stop policy -v^2 / (2 max(xi_stop - xi, 0.5)) never "
-    "comes to rest - at the floor v decays like 1/t and the position grows like log t - "
-    "so an HV that waits long creeps past its stop point; IDM waits ~5 s for the HV from "
-    "the south (seed 0), which by then has crept into the zone's 1 m margin "
-    "(gap -0.08 m, no contact in SUMO)",
-)
-
-
 @pytest.mark.sumo
 @pytest.mark.slow
-@pytest.mark.parametrize("planner_name", ["idm"])
 @pytest.mark.parametrize("name", ["merge_stream", "intersection_two_way"])
-def test_random_multi_hv_episodes_are_collision_free(
-    request: pytest.FixtureRequest, name: str, planner_name: str
-) -> None:
+def test_random_multi_hv_episodes_are_collision_free(name: str) -> None:
     """Random initial states, gaps, driver parameters and decisions per seed, IDM (every
-    MPC planner over 50 seeds: ``tests/test_multi_hv_safety.py``)."""
-    if (name, planner_name) == ("intersection_two_way", "idm"):
-        request.applymarker(CREEP)
-    base = load_scenario(name, **{"planner.name": planner_name})
+    MPC planner over 20 seeds: ``tests/test_closed_loop.py``)."""
+    base = load_scenario(name, **{"planner.name": "idm"})
     for seed in range(3):
         scenario = base.with_random_initial(seed)
-        planner = make_planner(planner_name, scenario)  # NLPs are shared per process
+        planner = make_planner("idm", scenario)
         summary = run_episode(scenario, planner, seed=seed, record_plans=False).summary
         assert not summary["collision"], (seed, summary)
         assert summary["min_gap_m"] is None or summary["min_gap_m"] > 0.0, (seed, summary)
         assert summary["min_hv_gap_m"] is None or summary["min_hv_gap_m"] > 0.0, summary
         assert summary["fallbacks"] <= 5, (seed, summary["fallbacks"])
+
+
+@pytest.mark.sumo
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="known model deficiency (noticed with two HVs, left alone: changing it changes "
+    "every one-HV stop episode): the stop policy -v^2 / (2 max(xi_stop - xi, 0.5)) never "
+    "comes to rest - at the floor v decays like 1/t and the position grows like log t - "
+    "so an HV that waits long creeps past its stop point; IDM waits ~5 s for the HV from "
+    "the south, which by then has crept into the zone's 1 m margin (gap -0.08 m, no "
+    "contact in SUMO)",
+)
+def test_idm_waits_while_a_stopping_hv_creeps_into_the_zone() -> None:
+    """The episode that showed it: seed 0 of ``intersection_two_way``'s ``[initial]`` box
+    before the HVs' driver parameters were drawn too (2026-12-24), as explicit values."""
+    scenario = load_scenario("intersection_two_way", **{"planner.name": "idm"}).with_overrides(
+        **{
+            "ego.depart_pos_m": 222.794776,
+            "ego.depart_speed_mps": 10.228552,
+            "humans.0.depart_pos_m": 227.818162,
+            "humans.0.depart_speed_mps": 11.826055,
+            "humans.1.depart_pos_m": 191.465379,
+            "humans.1.depart_speed_mps": 8.945603,
+        }
+    )
+    summary = run_episode(scenario, make_planner("idm", scenario), seed=0, record_plans=False)
+    if summary.summary["hv_decisions"] != {"human": "stop", "human_2": "stop"}:
+        pytest.fail(f"not the episode of the creep: {summary.summary['hv_decisions']}")
+    assert summary.summary["min_gap_m"] > 0.0, summary.summary["min_gap_m"]
 
 
 @pytest.mark.sumo
