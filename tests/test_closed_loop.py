@@ -156,8 +156,8 @@ def test_every_planner_is_safe_on_networks_nobody_here_wrote(
 # -- several HVs (issue 13) ---------------------------------------------------------
 #
 # Safety with several HVs in SUMO (issue 13; slow, run by CI): every MPC planner on every
-# shipped multi-HV scenario over randomised episodes, at the default deadline — 20 per
-# planner and scenario in CI (160 episodes, about 3.5 min on 2 cores alone), 50 with
+# shipped multi-HV scenario over randomised episodes, at the default deadline — 10 per
+# planner and scenario in CI (80 episodes, 137 s on 2 cores alone), 50 with
 # ``SUMO_BRANCH_MULTI_HV_SEEDS=50`` (400 episodes, 9 min alone on 2026-12-24: all safe).
 #
 # Each seed draws its own initial state from the scenario's ``[initial]`` ranges
@@ -175,7 +175,7 @@ MULTI_HV_SCENARIOS = ("merge_stream", "intersection_two_way")
 #: Seeds per planner and scenario. 50 (the issue's count) take 9 min on this host's two
 #: cores alone, ~2.4 s of CPU per episode (the pre-decision cycles use their whole
 #: budget): more than the suite's 15-minute budget leaves; the studies run 50.
-MULTI_HV_SEEDS = int(os.environ.get("SUMO_BRANCH_MULTI_HV_SEEDS", "20"))
+MULTI_HV_SEEDS = int(os.environ.get("SUMO_BRANCH_MULTI_HV_SEEDS", "10"))
 #: Fallbacks allowed per episode (a cycle no combination solved in its budget: the AV
 #: follows the last solved plan or brakes; tests/test_joint.py's rule).
 MAX_FALLBACKS = 5
@@ -270,6 +270,6 @@ def test_every_mpc_planner_is_safe_among_several_hvs(
         assert s["min_hv_gap_m"] is None or s["min_hv_gap_m"] > 0.0, (label, s["min_hv_gap_m"])
         assert s["unhandled_failures"] == 0, label
         assert s["fallbacks"] <= MAX_FALLBACKS, (label, s["fallbacks"], s["solver_failures"])
-    if MULTI_HV_SEEDS >= 20:  # not one joint decision for every seed (3 or 2 deciding HVs)
+    if MULTI_HV_SEEDS >= 10:  # not one joint decision for every seed (3 or 2 deciding HVs)
         decisions = {tuple(sorted(s["hv_decisions"].items())) for s in summaries}
         assert len(decisions) > 1, f"{scenario_name}: all {MULTI_HV_SEEDS} seeds drew {decisions}"

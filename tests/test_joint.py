@@ -132,7 +132,7 @@ def test_a_stream_plan_shares_its_first_input_and_keeps_each_gap(stream_plan) ->
 @pytest.mark.parametrize("name", ["merge_stream", "intersection_two_way"])
 def test_random_multi_hv_episodes_are_collision_free(name: str) -> None:
     """Random initial states, gaps, driver parameters and decisions per seed, IDM (every
-    MPC planner over 20 seeds: ``tests/test_closed_loop.py``)."""
+    MPC planner over 10 seeds in CI: ``tests/test_closed_loop.py``)."""
     base = load_scenario(name, **{"planner.name": "idm"})
     for seed in range(3):
         scenario = base.with_random_initial(seed)
