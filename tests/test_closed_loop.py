@@ -34,18 +34,23 @@ NETWORK_SEEDS = int(os.environ.get("SUMO_BRANCH_NETWORK_SEEDS", "10"))
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
 
-def _episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]:
-    """Run randomised episodes in one worker process (one libsumo per process)."""
+def _episodes(
+    scenario_name: str, planner_name: str, seeds: range, name_planner: bool = False
+) -> list[dict]:
+    """Run randomised episodes in one worker process (one libsumo per process): per
+    episode its summary, the draw, the unhandled failures and the first recorded states
+    (``name_planner``: the scenario's ``planner.name`` set to the planner, as the
+    multi-HV runs of ``tests/test_joint.py`` do)."""
     from sumo_branch.cosim import run_episode
     from sumo_branch.planners import make_planner
     from sumo_branch.scenario import load_scenario
 
-    base = load_scenario(scenario_name)
+    base = load_scenario(scenario_name, **({"planner.name": planner_name} if name_planner else {}))
     summaries = []
     for seed in seeds:
         initial = base.random_initial(seed)
         scenario = base.with_overrides(**initial)
-        planner = make_planner(planner_name, scenario)
+        planner = make_planner(planner_name, scenario)  # NLPs are shared per process
         result = run_episode(scenario, planner, seed=seed)
         unhandled = sum(1 for _, p in result.plans if p.status != "ok" and not p.fallback)
         first = result.records.iloc[0]
@@ -62,6 +67,13 @@ def _episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]
                     else float(first["human_xi_m"]) + scenario.human_conflict.s_conflict_m
                 ),
                 "first_human_v_mps": float(first["human_v_mps"]),
+                # every recorded vehicle's, in the summary's role order (ego first)
+                "first_speeds_mps": [
+                    float(first[f"{vehicle}_v_mps"])
+                    for vehicle in result.summary["roles"]
+                    if f"{vehicle}_v_mps" in first.index
+                ],
+                "roles": list(result.summary["roles"]),
             }
         )
     return summaries
@@ -181,37 +193,6 @@ MULTI_HV_SEEDS = int(os.environ.get("SUMO_BRANCH_MULTI_HV_SEEDS", "10"))
 MAX_FALLBACKS = 5
 
 
-def _multi_hv_episodes(scenario_name: str, planner_name: str, seeds: range) -> list[dict]:
-    """Run randomised episodes in one worker process; a summary per episode."""
-    from sumo_branch.cosim import run_episode
-    from sumo_branch.planners import make_planner
-    from sumo_branch.scenario import load_scenario
-
-    base = load_scenario(scenario_name, **{"planner.name": planner_name})
-    summaries = []
-    for seed in seeds:
-        initial = base.random_initial(seed)
-        scenario = base.with_overrides(**initial)
-        planner = make_planner(planner_name, scenario)  # NLPs are shared per process
-        result = run_episode(scenario, planner, seed=seed)
-        first = result.records.iloc[0]
-        summaries.append(
-            {
-                **result.summary,
-                "initial": initial,
-                "unhandled_failures": sum(
-                    1 for _, p in result.plans if p.status != "ok" and not p.fallback
-                ),
-                "first_ego_s_m": float(first["ego_s_m"]),
-                "first_speeds_mps": [
-                    float(first[f"{vehicle}_v_mps"]) for vehicle in result.summary["roles"]
-                ],
-                "roles": list(result.summary["roles"]),
-            }
-        )
-    return summaries
-
-
 @pytest.fixture(scope="module")
 def multi_hv() -> dict[tuple[str, str], list[dict]]:
     jobs = [(s, p) for s in MULTI_HV_SCENARIOS for p in PLANNERS]
@@ -219,7 +200,7 @@ def multi_hv() -> dict[tuple[str, str], list[dict]]:
         max_workers=min(2, os.cpu_count() or 1), mp_context=get_context("spawn")
     ) as pool:
         seeds = range(MULTI_HV_SEEDS)
-        futures = {job: pool.submit(_multi_hv_episodes, *job, seeds) for job in jobs}
+        futures = {job: pool.submit(_episodes, *job, seeds, True) for job in jobs}
         return {job: future.result() for job, future in futures.items()}
 
 
