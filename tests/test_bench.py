@@ -15,7 +15,9 @@ from benchmarks import bench
 from benchmarks.problems import PROBLEM_DIR, load_cases, observation_from_dict, observation_to_dict
 from sumo_branch.scenario import load_scenario
 
-pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+# timing: bench --quick's deadline check and the multi-HV case's overruns need the machine
+# to themselves, and so does whichever test sets up the module's `quick` document first
+pytestmark = [pytest.mark.sumo, pytest.mark.slow, pytest.mark.timing]
 
 ROUTE_KEYS = {
     "cycles",
@@ -143,7 +145,6 @@ def quick() -> dict:
     return bench.run(quick=True, workers=2, progress=False)
 
 
-@pytest.mark.timing
 def test_quick_json_structure(quick: dict) -> None:
     document = json.loads(json.dumps(quick, allow_nan=False))  # one JSON object, no NaN
     for key in (
@@ -223,7 +224,6 @@ def test_quick_json_structure(quick: dict) -> None:
     assert table.count("real-time factor") == len(document["closed_loop"])
 
 
-@pytest.mark.timing
 def test_quick_answers_match_the_tight_solution(quick: dict) -> None:
     assert quick["answers_match"]
     tolerances = quick["tolerances"]
@@ -290,7 +290,6 @@ def test_an_unknown_case_is_refused_before_anything_runs(capsys) -> None:
     assert "--cases: no recorded case merge_nope" in error and "merge_keep_study" in error
 
 
-@pytest.mark.timing
 def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick: dict) -> None:
     path = tmp_path / "saved.json"
     path.write_text(json.dumps(quick, allow_nan=False))
@@ -301,7 +300,6 @@ def test_from_a_saved_document_prints_it_without_running(tmp_path, capsys, quick
 OUTCOMES = {"solved", "pruned", "bounded", "cut", "failed"}
 
 
-@pytest.mark.timing
 def test_quick_runs_with_the_deadline_and_keeps_every_cycle(quick: dict) -> None:
     """Per-cycle records, the deadline's figures, the calibration; no overrun beyond the
     slack (what ``bench --quick`` exits 1 on: the budget is checked between solves and
@@ -360,7 +358,6 @@ def test_deadline_figures_by_hand() -> None:
     assert stats["cost_lost_max_rel"] == pytest.approx(1.0 / 11.0)
 
 
-@pytest.mark.timing
 def test_a_multi_hv_case_end_to_end_against_its_exhaustive_replay() -> None:
     """The joint route's pieces on the first cycles of the recorded crossing episode: the
     exhaustive replay in a worker's function, a second exhaustive replay in this process

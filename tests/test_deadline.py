@@ -260,6 +260,7 @@ def test_a_solve_stops_at_the_wall_deadline(cases: dict[str, Case], method: str)
         assert result.longest_step_ms <= result.solve_ms
 
 
+@pytest.mark.timing  # a wall-clock budget: the machine to itself
 def test_the_rescue_share_counts_from_the_first_rescue(cases: dict[str, Case]) -> None:
     """The expensive tries get ``rescue_share`` of the budget from the first of them on
     (an SQP pass that already used more than the share leaves them their share), none
@@ -332,6 +333,7 @@ def test_an_ipopt_solve_the_deadline_stopped_goes_on_next_cycle(cases: dict[str,
 
 
 @pytest.mark.sumo
+@pytest.mark.timing  # a wall-clock budget: the machine to itself
 def test_the_joint_planner_plans_for_its_slowest_step_decayed_per_cycle() -> None:
     """The joint planner's planned step per tree size (what the search stops early by)
     falls by ``STEP_DECAY`` per cycle, however many solves the cycle runs, and is never

@@ -10,7 +10,7 @@ import uuid
 
 import pytest
 
-from tests.conftest import _lock_path, _machine
+from tests.conftest import LOCK_KINDS, _lock_path, _machine
 
 
 def _hold(exclusive: bool, entered: threading.Event, release: threading.Event) -> None:
@@ -53,7 +53,7 @@ def test_a_timing_test_waits_for_the_shared_ones_and_keeps_the_next_out(
             thread.join(5.0)
             assert not thread.is_alive()
     finally:
-        for kind in ("turnstile", "machine"):
+        for kind in LOCK_KINDS:
             path = _lock_path(kind)
             if path is not None:
                 path.unlink(missing_ok=True)
